@@ -1,0 +1,110 @@
+"""Decode one continuous EVT byte stream fed in chunks cut anywhere.
+
+`StreamDecoder` keeps the encoding's state (time base, wraps, current row, vector base) and any
+partial word between calls, so decoding a stream in chunks of any size gives exactly the events
+of decoding it whole. Output buffers are sized from the input, so memory stays proportional to
+one chunk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drivers import evt2, evt3
+from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE, empty_events, empty_triggers
+from drivers.raw_header import ENCODINGS
+
+__all__ = ["StreamDecoder"]
+
+_WORD = {"EVT3": np.dtype("<u2"), "EVT2": np.dtype("<u4"), "EVT21": np.dtype("<u4")}
+_WORD_BYTES = {"EVT3": 2, "EVT2": 4, "EVT21": 8}
+# First guess at events per word; kernels stop short of a full buffer and we continue.
+_EXPECTED_EVENTS_PER_WORD = {"EVT3": 1, "EVT2": 1, "EVT21": 4}
+
+
+class StreamDecoder:
+    """Stateful decoder for one stream of EVT 3.0, EVT 2.0 or EVT 2.1 words.
+
+    Args:
+        encoding: "EVT3", "EVT2" or "EVT21".
+        width, height: sensor geometry; events outside it are dropped and counted.
+        endianness: EVT 2.1 only: "little", or "legacy" (IMX636 swapped 32-bit halves).
+    """
+
+    def __init__(self, encoding: str, width: int, height: int, endianness: str = "little") -> None:
+        if encoding not in ENCODINGS:
+            raise ValueError(f"StreamDecoder: unknown encoding {encoding!r} (known: {', '.join(ENCODINGS)})")
+        if endianness not in ("little", "legacy"):
+            raise ValueError(f"StreamDecoder: endianness must be 'little' or 'legacy', not {endianness!r}")
+        self.encoding = encoding
+        self.width = int(width)
+        self.height = int(height)
+        self.legacy = endianness == "legacy"
+        self.word_bytes = _WORD_BYTES[encoding]
+        self._state = evt3.new_state() if encoding == "EVT3" else evt2.new_state()
+        self._tail = b""
+        self.dropped = 0
+        self.bytes_in = 0
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of an incomplete word held back until the next chunk."""
+        return len(self._tail)
+
+    @property
+    def started(self) -> bool:
+        """True once the first TIME_HIGH has been seen (nothing is decoded before it)."""
+        return bool(self._state[0])
+
+    def decode(self, chunk: bytes | bytearray | memoryview) -> tuple[np.ndarray, np.ndarray]:
+        """Decode the next bytes of the stream.
+
+        Returns:
+            (cd, triggers): arrays of `EVENT_DTYPE` and `TRIGGER_DTYPE`, in stream order.
+        """
+        data = memoryview(chunk).cast("B") if not isinstance(chunk, bytes) else chunk
+        self.bytes_in += len(data)
+        if self._tail:
+            data = self._tail + bytes(data)
+        usable = len(data) - len(data) % self.word_bytes
+        self._tail = bytes(data[usable:])
+        n_words = usable // self.word_bytes
+        if n_words == 0:
+            return empty_events(), empty_triggers()
+        dtype = _WORD[self.encoding]
+        words = np.frombuffer(data, dtype, count=usable // dtype.itemsize)
+        if not words.flags.aligned:
+            words = words.copy()
+        return self._run(words, n_words)
+
+    def _run(self, words: np.ndarray, n_words: int) -> tuple[np.ndarray, np.ndarray]:
+        cd_parts, tr_parts = [], []
+        start = 0
+        # Real streams give about one event per word; when a buffer fills up we just continue.
+        cap_cd = n_words * _EXPECTED_EVENTS_PER_WORD[self.encoding] + 64
+        cap_tr = n_words // 16 + 64
+        while start < n_words:
+            cd = np.empty(cap_cd, EVENT_DTYPE)
+            tr = np.empty(cap_tr, TRIGGER_DTYPE)
+            args = (words, start, self._state, cd["x"], cd["y"], cd["p"], cd["t"],
+                    tr["p"], tr["t"], tr["id"], self.width, self.height)
+            if self.encoding == "EVT3":
+                start, n_cd, n_tr, dropped = evt3.decode_evt3_words(*args)
+            elif self.encoding == "EVT2":
+                start, n_cd, n_tr, dropped = evt2.decode_evt2_words(*args)
+            else:
+                start, n_cd, n_tr, dropped = evt2.decode_evt21_words(*args, self.legacy)
+            self.dropped += dropped
+            cd_parts.append(cd[:n_cd])
+            tr_parts.append(tr[:n_tr])
+            remaining = n_words - start
+            cap_cd = remaining * _EXPECTED_EVENTS_PER_WORD[self.encoding] * 3 + 64
+            cap_tr = remaining + 64 if n_tr == len(tr) else cap_tr
+        cd_out = cd_parts[0] if len(cd_parts) == 1 else np.concatenate(cd_parts)
+        tr_out = tr_parts[0] if len(tr_parts) == 1 else np.concatenate(tr_parts)
+        # Trim the over-allocation so callers keep no hidden memory.
+        if cd_out.base is not None and len(cd_out) < 0.75 * len(cd_out.base):
+            cd_out = cd_out.copy()
+        if tr_out.base is not None:
+            tr_out = tr_out.copy()
+        return cd_out, tr_out

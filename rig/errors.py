@@ -1,0 +1,53 @@
+"""One exception hierarchy for the whole project.
+
+Every error the user can cause (a bad file, a missing device, a calibration from another rig)
+is a subclass of `RigError` whose message names the thing at fault and, where we know it, the
+fix. The CLI prints `str(error)` on one line and exits non-zero; it never shows a traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = [
+    "CalibrationError",
+    "DecodeError",
+    "DeviceError",
+    "ModelError",
+    "RigError",
+    "SessionError",
+    "TruncatedDataWarning",
+]
+
+
+class RigError(Exception):
+    """Root of every error this project raises on purpose."""
+
+
+class DecodeError(RigError):
+    """An event file or stream cannot be decoded (unknown encoding, garbage, missing geometry)."""
+
+    def __init__(self, source: str | Path | None, problem: str) -> None:
+        self.source = str(source) if source is not None else None
+        self.problem = problem
+        super().__init__(f"{self.source}: {problem}" if self.source else problem)
+
+
+class SessionError(RigError):
+    """A recorded session cannot be read or written."""
+
+
+class CalibrationError(RigError):
+    """A calibration is missing, invalid or does not fit the data."""
+
+
+class DeviceError(RigError):
+    """A camera or sync box is absent, busy, or its SDK is not installed."""
+
+
+class ModelError(RigError):
+    """The correction model cannot be loaded or does not fit the input."""
+
+
+class TruncatedDataWarning(UserWarning):
+    """A file ended mid-record: every complete event was kept, the tail bytes were not."""
