@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.dat import decode_dat
-from drivers.events import EventData, empty_triggers
+from drivers.events import EventData, empty_events, empty_triggers
 from drivers.raw_header import RawHeader, format_raw_header, parse_raw_header, split_header_lines
 from drivers.stream_decoder import StreamDecoder
 from drivers.stream_encoder import StreamEncoder
@@ -93,6 +93,8 @@ def iter_events(path: str | os.PathLike, *, chunk_bytes: int = _DEFAULT_CHUNK) -
 
     Each yielded EventData holds the events decoded from one chunk (possibly none); `dropped`
     counts that chunk's out-of-geometry events. Concatenated, the chunks equal `read_events`.
+    A file that ends mid-word warns and ends with an empty chunk whose `trailing_bytes` says
+    how many bytes were left.
     DAT files, a legacy format of small files, are decoded whole and yielded in slices.
     """
     if chunk_bytes < 1:
@@ -103,8 +105,11 @@ def iter_events(path: str | os.PathLike, *, chunk_bytes: int = _DEFAULT_CHUNK) -
         whole = read_events(path)
         step = max(chunk_bytes // 8, 1)
         for i in range(0, max(len(whole.cd), 1), step):
-            yield EventData(cd=whole.cd[i:i + step], triggers=whole.triggers if i == 0 else empty_triggers(),
-                            width=whole.width, height=whole.height, encoding="DAT", header=whole.header)
+            first = i == 0
+            yield EventData(cd=whole.cd[i:i + step], triggers=whole.triggers if first else empty_triggers(),
+                            width=whole.width, height=whole.height, encoding="DAT", header=whole.header,
+                            dropped=whole.dropped if first else 0,
+                            trailing_bytes=whole.trailing_bytes if first else 0)
         return
     header = parse_raw_header(head, path)
     decoder = _decoder_for(header)
@@ -119,6 +124,10 @@ def iter_events(path: str | os.PathLike, *, chunk_bytes: int = _DEFAULT_CHUNK) -
                             encoding=header.encoding, header=header.fields, dropped=decoder.dropped - before)
     if decoder.pending_bytes:
         _warn_truncated(path, kept, decoder.pending_bytes)
+        # A last, empty chunk tells stream consumers how much was lost.
+        yield EventData(cd=empty_events(), triggers=empty_triggers(), width=header.width,
+                        height=header.height, encoding=header.encoding, header=header.fields,
+                        trailing_bytes=decoder.pending_bytes)
 
 
 def write_raw(path: str | os.PathLike, cd: np.ndarray, triggers: np.ndarray | None = None, *,
