@@ -28,12 +28,11 @@ def new_state() -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True)
-def decode_evt2_words(words, start, state, x_out, y_out, p_out, t_out, tp_out, tt_out, tid_out,
-                      width, height):
+def decode_evt2_words(words, start, state, cd_out, tr_out, width, height):
     """Decode EVT 2.0 `words[start:]`; same contract as `evt3.decode_evt3_words`."""
     n = words.shape[0]
-    cap_cd = x_out.shape[0]
-    cap_tr = tp_out.shape[0]
+    cap_cd = cd_out.shape[0] // 2
+    cap_tr = tr_out.shape[0] // 3
     started = state[_STARTED]
     loops = state[_LOOPS]
     high = state[_HIGH]
@@ -56,10 +55,8 @@ def decode_evt2_words(words, start, state, x_out, y_out, p_out, t_out, tp_out, t
             x = (w >> 11) & 0x7FF
             y = w & 0x7FF
             if x < width and y < height:
-                x_out[n_cd] = x
-                y_out[n_cd] = y
-                p_out[n_cd] = kind
-                t_out[n_cd] = (loops << 34) + (high << 6) + ((w >> 22) & 0x3F)
+                cd_out[2 * n_cd] = np.uint64(x | (y << 16) | (kind << 32))
+                cd_out[2 * n_cd + 1] = np.uint64((loops << 34) + (high << 6) + ((w >> 22) & 0x3F))
                 n_cd += 1
             else:
                 dropped += 1
@@ -69,9 +66,9 @@ def decode_evt2_words(words, start, state, x_out, y_out, p_out, t_out, tp_out, t
                 loops += 1
             high = new_high
         elif kind == EXT_TRIGGER:
-            tp_out[n_tr] = w & 1
-            tid_out[n_tr] = (w >> 8) & 0x1F
-            tt_out[n_tr] = (loops << 34) + (high << 6) + ((w >> 22) & 0x3F)
+            tr_out[3 * n_tr] = np.uint64(w & 1)
+            tr_out[3 * n_tr + 1] = np.uint64((loops << 34) + (high << 6) + ((w >> 22) & 0x3F))
+            tr_out[3 * n_tr + 2] = np.uint64((w >> 8) & 0x1F)
             n_tr += 1
         # OTHERS (0xE), IMU (0xD) and CONTINUED (0xF) words are skipped.
     state[_STARTED] = started
@@ -81,15 +78,14 @@ def decode_evt2_words(words, start, state, x_out, y_out, p_out, t_out, tp_out, t
 
 
 @nb.njit(cache=True, nogil=True)
-def decode_evt21_words(halves, start, state, x_out, y_out, p_out, t_out, tp_out, tt_out, tid_out,
-                       width, height, legacy):
+def decode_evt21_words(halves, start, state, cd_out, tr_out, width, height, legacy):
     """Decode EVT 2.1 words given as 32-bit halves (`halves[2k], halves[2k+1]` form word k).
 
     `start` counts 64-bit words. With `legacy` the first half is the high one (IMX636 order).
     """
     n = halves.shape[0] // 2
-    cap_cd = x_out.shape[0] - 32
-    cap_tr = tp_out.shape[0]
+    cap_cd = cd_out.shape[0] // 2 - 32
+    cap_tr = tr_out.shape[0] // 3
     started = state[_STARTED]
     loops = state[_LOOPS]
     high = state[_HIGH]
@@ -123,10 +119,8 @@ def decode_evt21_words(halves, start, state, x_out, y_out, p_out, t_out, tp_out,
                 if mask & 1:
                     x = x_base + k
                     if x < width and y < height:
-                        x_out[n_cd] = x
-                        y_out[n_cd] = y
-                        p_out[n_cd] = kind
-                        t_out[n_cd] = t
+                        cd_out[2 * n_cd] = np.uint64(x | (y << 16) | (kind << 32))
+                        cd_out[2 * n_cd + 1] = np.uint64(t)
                         n_cd += 1
                     else:
                         dropped += 1
@@ -139,9 +133,9 @@ def decode_evt21_words(halves, start, state, x_out, y_out, p_out, t_out, tp_out,
                 loops += 1
             high = new_high
         elif kind == EXT_TRIGGER:
-            tp_out[n_tr] = hi & 1
-            tid_out[n_tr] = (hi >> 8) & 0x1F
-            tt_out[n_tr] = (loops << 34) + (high << 6) + ((hi >> 22) & 0x3F)
+            tr_out[3 * n_tr] = np.uint64(hi & 1)
+            tr_out[3 * n_tr + 1] = np.uint64((loops << 34) + (high << 6) + ((hi >> 22) & 0x3F))
+            tr_out[3 * n_tr + 2] = np.uint64((hi >> 8) & 0x1F)
             n_tr += 1
     state[_STARTED] = started
     state[_LOOPS] = loops

@@ -19,6 +19,7 @@ __all__ = ["EVT3_STATE_SIZE", "decode_evt3_words", "encode_evt3_words"]
 ADDR_Y, ADDR_Y_EM, ADDR_X, VECT_BASE_X, VECT_12, VECT_8 = 0x0, 0x1, 0x2, 0x3, 0x4, 0x5
 TIME_LOW, TIME_HIGH, EXT_TRIGGER = 0x6, 0x8, 0xA
 _HALF_RANGE = 2048
+_COMMON_KINDS = (1 << ADDR_X) | (1 << ADDR_Y) | (1 << TIME_LOW)
 
 # Decoder state carried between chunks, one int64 slot each.
 _STARTED, _LOOPS, _HIGH, _LOW, _Y, _XBASE, _POL, _BASE_OK = range(8)
@@ -31,17 +32,41 @@ def new_state() -> np.ndarray:
     return state
 
 
+# ctz by de Bruijn multiplication: numba has no count-trailing-zeros intrinsic.
+_DEBRUIJN = np.array([0, 1, 28, 2, 29, 14, 24, 3, 30, 22, 20, 15, 25, 17, 4, 8,
+                      31, 27, 13, 23, 21, 19, 16, 7, 26, 12, 18, 6, 11, 5, 10, 9], np.int64)
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _emit_mask(cd_out, n_cd, mask, x_base, packed, t, row_ok, width):
+    """Write one event per set bit of `mask` (pixel x_base + bit); returns (n_cd, dropped)."""
+    dropped = 0
+    while mask != 0:
+        low_bit = mask & -mask
+        x = x_base + _DEBRUIJN[((low_bit * 0x077CB531) & 0xFFFFFFFF) >> 27]
+        mask ^= low_bit
+        if row_ok and x < width:
+            cd_out[2 * n_cd] = np.uint64(packed | x)
+            cd_out[2 * n_cd + 1] = t
+            n_cd += 1
+        else:
+            dropped += 1
+    return n_cd, dropped
+
+
 @nb.njit(cache=True, nogil=True)
-def decode_evt3_words(words, start, state, x_out, y_out, p_out, t_out, tp_out, tt_out, tid_out,
-                      width, height):
-    """Decode `words[start:]` into the output columns until a buffer is nearly full.
+def decode_evt3_words(words, start, state, cd_out, tr_out, width, height):
+    """Decode `words[start:]` until an output buffer is nearly full.
+
+    `cd_out` is an `EVENT_DTYPE` buffer viewed as uint64 pairs (x | y << 16 | p << 32, t) and
+    `tr_out` a `TRIGGER_DTYPE` buffer viewed as uint64 triples (p, t, id): writing whole words
+    is much faster than writing struct fields one by one.
 
     Returns (next word index, CD events written, triggers written, events dropped out of geometry).
     """
     n = words.shape[0]
-    cap_cd = x_out.shape[0] - 12
-    cap_tr = tp_out.shape[0]
-    started = state[_STARTED]
+    cap_cd = cd_out.shape[0] // 2 - 12
+    cap_tr = tr_out.shape[0] // 3
     loops = state[_LOOPS]
     high = state[_HIGH]
     low = state[_LOW]
@@ -49,64 +74,79 @@ def decode_evt3_words(words, start, state, x_out, y_out, p_out, t_out, tp_out, t
     x_base = state[_XBASE]
     pol = state[_POL]
     base_ok = state[_BASE_OK]
+    i = start
+    if state[_STARTED] == 0:
+        while i < n and (words[i] >> 12) != TIME_HIGH:
+            i += 1
+        if i == n:
+            return i, 0, 0, 0
+        state[_STARTED] = 1
+        high = np.int64(words[i]) & 0xFFF
+        low = 0
+        i += 1
+    hi_part = (loops << 24) | (high << 12)
+    y_known = np.int64(y >= 0)
+    row_ok = np.int64(y >= 0 and y < height)
     n_cd = 0
     n_tr = 0
     dropped = 0
-    i = start
-    while i < n:
-        if n_cd > cap_cd or n_tr >= cap_tr:
-            break
+    while i < n and n_cd <= cap_cd and n_tr < cap_tr:
+        # ADDR_X, ADDR_Y and TIME_LOW make up most of a real stream in no predictable order,
+        # so this inner loop decodes them without data-dependent branches: every word writes a
+        # candidate event that only counts when it is a valid ADDR_X, and state updates are
+        # selected with bit masks. Any other kind leaves for the branches below.
+        # Each of these words adds at most one event, so the buffer check folds into the bound.
+        limit = min(n, i + cap_cd + 1 - n_cd)
+        x_seen = 0  # ADDR_X words on a known row; those not written were outside the geometry
+        written = n_cd
+        while i < limit:
+            w = np.int64(words[i])
+            kind = w >> 12
+            if ((1 << kind) & _COMMON_KINDS) == 0:
+                break
+            i += 1
+            v11 = w & 0x7FF
+            cd_out[2 * n_cd] = np.uint64(v11 | (y << 16) | ((w & 0x800) << 21))
+            cd_out[2 * n_cd + 1] = np.uint64(hi_part | low)
+            is_x = np.int64(kind == ADDR_X)
+            n_cd += is_x & row_ok & np.int64(v11 < width)
+            x_seen += is_x & y_known
+            m_y = -np.int64(kind == ADDR_Y)
+            y = (y & ~m_y) | (v11 & m_y)
+            y_known = np.int64(y >= 0)
+            row_ok = np.int64(np.uint64(y) < np.uint64(height))
+            m_low = -np.int64(kind == TIME_LOW)
+            low = (low & ~m_low) | (w & 0xFFF & m_low)
+        dropped += x_seen - (n_cd - written)
+        if i >= limit:
+            continue  # stopped by the bound, not by a rarer word: check the buffer and go on
         w = np.int64(words[i])
         i += 1
         kind = w >> 12
-        if started == 0:
-            if kind == TIME_HIGH:
-                started = 1
-                high = w & 0xFFF
-                low = 0
-            continue
-        if kind == ADDR_X:
-            if y >= 0:
-                x = w & 0x7FF
-                if x < width and y < height:
-                    x_out[n_cd] = x
-                    y_out[n_cd] = y
-                    p_out[n_cd] = (w >> 11) & 1
-                    t_out[n_cd] = (loops << 24) | (high << 12) | low
-                    n_cd += 1
-                else:
-                    dropped += 1
-        elif kind == VECT_12 or kind == VECT_8:
-            nbits = 12 if kind == VECT_12 else 8
-            if base_ok != 0:
-                if y >= 0:
-                    t = (loops << 24) | (high << 12) | low
-                    mask = w & ((1 << nbits) - 1)
-                    k = 0
-                    while mask != 0:
-                        if mask & 1:
-                            x = x_base + k
-                            if x < width and y < height:
-                                x_out[n_cd] = x
-                                y_out[n_cd] = y
-                                p_out[n_cd] = pol
-                                t_out[n_cd] = t
-                                n_cd += 1
-                            else:
-                                dropped += 1
-                        mask >>= 1
-                        k += 1
-                x_base += nbits
-        elif kind == ADDR_Y:
-            y = w & 0x7FF
-        elif kind == ADDR_Y_EM:
-            y = -1  # exposure-measurement rows (ATIS) are not CD events
-        elif kind == VECT_BASE_X:
-            x_base = w & 0x7FF
-            pol = (w >> 11) & 1
-            base_ok = 1
-        elif kind == TIME_LOW:
-            low = w & 0xFFF
+        if kind == VECT_BASE_X or kind == VECT_12 or kind == VECT_8:
+            if kind == VECT_BASE_X:
+                x_base = w & 0x7FF
+                pol = (w >> 11) & 1
+                base_ok = 1
+            else:
+                i -= 1  # a run continued from the previous chunk: the loop below reads it
+            # Sensors send VECT_BASE_X then VECT_12, VECT_12, VECT_8: take the run in one go.
+            packed = (y << 16) | (pol << 32)
+            vec_row_ok = y >= 0 and y < height
+            t = np.uint64(hi_part | low)
+            while i < n and n_cd <= cap_cd:
+                w = np.int64(words[i])
+                kind = w >> 12
+                if kind != VECT_12 and kind != VECT_8:
+                    break
+                i += 1
+                nbits = 12 if kind == VECT_12 else 8
+                if base_ok != 0:
+                    if y >= 0:
+                        n_cd, lost = _emit_mask(cd_out, n_cd, w & ((1 << nbits) - 1), x_base, packed, t,
+                                                vec_row_ok, width)
+                        dropped += lost
+                    x_base += nbits
         elif kind == TIME_HIGH:
             new_high = w & 0xFFF
             if high >= _HALF_RANGE + new_high:
@@ -114,13 +154,17 @@ def decode_evt3_words(words, start, state, x_out, y_out, p_out, t_out, tp_out, t
             if new_high != high:
                 low = 0
             high = new_high
+            hi_part = (loops << 24) | (high << 12)
         elif kind == EXT_TRIGGER:
-            tp_out[n_tr] = w & 1
-            tid_out[n_tr] = (w >> 8) & 0xF
-            tt_out[n_tr] = (loops << 24) | (high << 12) | low
+            tr_out[3 * n_tr] = np.uint64(w & 1)
+            tr_out[3 * n_tr + 1] = np.uint64(hi_part | low)
+            tr_out[3 * n_tr + 2] = np.uint64((w >> 8) & 0xF)
             n_tr += 1
+        elif kind == ADDR_Y_EM:
+            y = -1  # exposure-measurement rows (ATIS) are not CD events
+            y_known = 0
+            row_ok = 0
         # OTHERS (0xE) and CONTINUED (0x7, 0xF) carry monitoring data we do not use.
-    state[_STARTED] = started
     state[_LOOPS] = loops
     state[_HIGH] = high
     state[_LOW] = low

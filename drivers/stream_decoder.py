@@ -80,30 +80,31 @@ class StreamDecoder:
     def _run(self, words: np.ndarray, n_words: int) -> tuple[np.ndarray, np.ndarray]:
         cd_parts, tr_parts = [], []
         start = 0
-        # Real streams give about one event per word; when a buffer fills up we just continue.
         cap_cd = n_words * _EXPECTED_EVENTS_PER_WORD[self.encoding] + 64
         cap_tr = n_words // 16 + 64
         while start < n_words:
-            cd = np.empty(cap_cd, EVENT_DTYPE)
-            tr = np.empty(cap_tr, TRIGGER_DTYPE)
-            args = (words, start, self._state, cd["x"], cd["y"], cd["p"], cd["t"],
-                    tr["p"], tr["t"], tr["id"], self.width, self.height)
+            # Kernels write whole uint64 words into the record buffers (see evt3.decode_evt3_words).
+            cd_raw = np.empty(cap_cd * 2, np.uint64)
+            tr_raw = np.empty(cap_tr * 3, np.uint64)
             if self.encoding == "EVT3":
-                start, n_cd, n_tr, dropped = evt3.decode_evt3_words(*args)
+                start, n_cd, n_tr, dropped = evt3.decode_evt3_words(
+                    words, start, self._state, cd_raw, tr_raw, self.width, self.height)
             elif self.encoding == "EVT2":
-                start, n_cd, n_tr, dropped = evt2.decode_evt2_words(*args)
+                start, n_cd, n_tr, dropped = evt2.decode_evt2_words(
+                    words, start, self._state, cd_raw, tr_raw, self.width, self.height)
             else:
-                start, n_cd, n_tr, dropped = evt2.decode_evt21_words(*args, self.legacy)
+                start, n_cd, n_tr, dropped = evt2.decode_evt21_words(
+                    words, start, self._state, cd_raw, tr_raw, self.width, self.height, self.legacy)
             self.dropped += dropped
-            cd_parts.append(cd[:n_cd])
-            tr_parts.append(tr[:n_tr])
+            cd_parts.append(cd_raw.view(EVENT_DTYPE)[:n_cd])
+            tr_parts.append(tr_raw.view(TRIGGER_DTYPE)[:n_tr])
             remaining = n_words - start
             cap_cd = remaining * _EXPECTED_EVENTS_PER_WORD[self.encoding] * 3 + 64
-            cap_tr = remaining + 64 if n_tr == len(tr) else cap_tr
+            cap_tr = remaining + 64 if n_tr == cap_tr else cap_tr
         cd_out = cd_parts[0] if len(cd_parts) == 1 else np.concatenate(cd_parts)
         tr_out = tr_parts[0] if len(tr_parts) == 1 else np.concatenate(tr_parts)
-        # Trim the over-allocation so callers keep no hidden memory.
-        if cd_out.base is not None and len(cd_out) < 0.75 * len(cd_out.base):
+        # Give back a large over-allocation; a small one is cheaper to keep than to copy.
+        if cd_out.base is not None and len(cd_out) * 2 < cd_out.base.size // 2:
             cd_out = cd_out.copy()
         if tr_out.base is not None:
             tr_out = tr_out.copy()

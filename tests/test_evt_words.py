@@ -136,3 +136,14 @@ def test_partial_words_wait_for_the_next_chunk():
     assert len(a) == 1 and dec.pending_bytes == 1
     b, _ = dec.decode(raw[7:])
     assert b["x"].tolist() == [4] and dec.pending_bytes == 0
+
+
+def test_vector_run_split_across_chunks():
+    """Regression: a chunk that starts inside a VECT_BASE_X/12/12/8 run must not skip a word."""
+    words = evt3(TH(1), Y(5), VB(384, 1), V12(0), V12(0), V8(0x50), V12(0x210))
+    whole, _ = StreamDecoder("EVT3", 1280, 720).decode(words)
+    assert whole["x"].tolist() == [412, 414, 420, 425]
+    for cut in range(0, len(words) + 1, 2):
+        dec = StreamDecoder("EVT3", 1280, 720)
+        parts = [dec.decode(words[:cut])[0], dec.decode(words[cut:])[0]]
+        assert np.concatenate(parts)["x"].tolist() == whole["x"].tolist()

@@ -1,0 +1,107 @@
+"""Decode speed of our RAW readers against faery (Rust) on the same large files, in one run.
+
+Builds large inputs by repeating the payload of the shared samples (EVT3 sample x20, about
+4.4 M events; EVT2 sample x20, about 10.8 M), then times decoding from disk (page cache warm)
+with ours and with faery, best of several runs, one thread each, in two modes:
+
+* stream: packets of events, each looked at and dropped (faery's iterator; our `iter_events`
+  with 1 MiB chunks). This is how a long recording is processed.
+* whole: one array of every event in the file (our `read_events`; faery's packets
+  concatenated). Here writing ~16 bytes per event into fresh memory costs as much as decoding.
+
+Prints Mev/s and the ratio ours/faery. Needs the `bench` extra (faery): `make bench`.
+
+Targets (issue 2): EVT3 >= 2x faery and >= 150 Mev/s; EVT2 >= 1x faery.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import drivers  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "data" / "prophesee"
+CASES = [("EVT3", "expelliarmus__evt3_sample.raw", (1280, 720), "evt3"),
+         ("EVT2", "expelliarmus__evt2_sample.raw", (640, 480), "evt2")]
+
+
+def build_repeated(src: Path, repeats: int, out: Path) -> Path:
+    header = drivers.read_raw_header(src)
+    data = src.read_bytes()
+    out.write_bytes(data[:header.data_offset] + data[header.data_offset:] * repeats)
+    return out
+
+
+def best_of(fn, runs: int) -> tuple[float, int]:
+    best, count = float("inf"), 0
+    for _ in range(runs):
+        start = time.perf_counter()
+        count = fn()
+        best = min(best, time.perf_counter() - start)
+    return best, count
+
+
+def ours_whole(path: Path) -> int:
+    return len(drivers.read_events(path).cd)
+
+
+def ours_stream(path: Path) -> int:
+    return sum(len(chunk.cd) for chunk in drivers.iter_events(path, chunk_bytes=1 << 20))
+
+
+def faery_stream(path: Path, dims: tuple[int, int], version: str) -> int:
+    import faery
+
+    n = 0
+    with faery.evt.Decoder(path, dimensions_fallback=dims, version_fallback=version) as decoder:
+        for packet in decoder:
+            n += len(packet["events"])
+    return n
+
+
+def faery_whole(path: Path, dims: tuple[int, int], version: str) -> int:
+    import faery
+    import numpy as np
+
+    with faery.evt.Decoder(path, dimensions_fallback=dims, version_fallback=version) as decoder:
+        return len(np.concatenate([packet["events"] for packet in decoder]))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--runs", type=int, default=5)
+    args = parser.parse_args()
+    if not SHARED.is_dir():
+        sys.exit(f"bench_decode: samples not found at {SHARED}")
+    try:
+        import faery  # noqa: F401
+        have_faery = True
+    except ImportError:
+        have_faery = False
+        print("faery is not installed (pip install faery==0.7.1, or `make bench`): printing ours only")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, sample, dims, version in CASES:
+            path = build_repeated(SHARED / sample, args.repeats, Path(tmp) / f"big_{name}.raw")
+            ours_whole(path)  # compile / load the cached kernels outside the timing
+            size = f"{name}: {path.stat().st_size / 1e6:.1f} MB"
+            for mode, ours, peer in (("stream", ours_stream, faery_stream), ("whole", ours_whole, faery_whole)):
+                t_ours, n_ours = best_of(lambda p=path, f=ours: f(p), args.runs)
+                line = f"{size} {mode:6s} | ours {n_ours / t_ours / 1e6:6.1f} Mev/s ({n_ours / 1e6:.2f} M events)"
+                if have_faery:
+                    t_f, n_f = best_of(lambda p=path, f=peer, d=dims, v=version: f(p, d, v), args.runs)
+                    line += (f" | faery {n_f / t_f / 1e6:6.1f} Mev/s ({n_f / 1e6:.2f} M events)"
+                             f" | ours/faery {t_f / t_ours * n_ours / n_f:.2f}x")
+                print(line, flush=True)
+
+if __name__ == "__main__":
+    main()
