@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from synthetic_events import random_stream
 
 import drivers
 from drivers import StreamDecoder
@@ -36,8 +37,6 @@ def test_any_chunking_matches_whole_decode(prophesee_dir, name, cuts):
 @given(seed=st.integers(0, 2**32 - 1), cuts=st.lists(st.integers(0, 1 << 20), max_size=20),
        encoding=st.sampled_from(["EVT3", "EVT2"]))
 def test_any_chunking_of_synthetic_streams(tmp_path_factory, seed, cuts, encoding):
-    from test_roundtrip import random_stream
-
     cd, tr = random_stream(seed, 4000, width=1280, height=720, t0=(1 << 24) - 50_000, max_gap=60, runs=True,
                            n_triggers=40, max_id=15)
     path = drivers.write_raw(tmp_path_factory.mktemp("s") / "s.raw", cd, tr, encoding=encoding,
@@ -61,3 +60,22 @@ def test_iter_events_over_a_dat_file(prophesee_dir):
     path = prophesee_dir / "tonic__sample_ncars.dat"
     chunks = list(drivers.iter_events(path, chunk_bytes=800))
     np.testing.assert_array_equal(np.concatenate([c.cd for c in chunks]), drivers.read_events(path).cd)
+
+
+def test_streaming_memory_stays_bounded(prophesee_dir, tmp_path):
+    """A file 10x the sample streams in memory set by the chunk size, not by the file size."""
+    import tracemalloc
+
+    src = prophesee_dir / "expelliarmus__evt2_sample.raw"
+    offset = drivers.read_raw_header(src).data_offset
+    data = src.read_bytes()
+    big = tmp_path / "big.raw"
+    big.write_bytes(data[:offset] + data[offset:] * 10)  # ~21 MB, 5.4 M events (86 MB decoded)
+    tracemalloc.start()
+    try:
+        count = sum(len(chunk.cd) for chunk in drivers.iter_events(big, chunk_bytes=1 << 18))
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert count == 539481 * 10
+    assert peak < 8 << 20
