@@ -1,0 +1,183 @@
+"""The replayable interface: what every camera backend gives (simulated, recorded, live).
+
+An RS camera is a `FrameSource` yielding `RSFrame`s; an event camera is an `EventSource`
+yielding `EventPacket`s of raw EVT 3.0 bytes exactly as the sensor sent them, so recording never
+decodes. `decode_packets` gives the CD and trigger arrays on demand. Backends are context
+managers; `open()` on an absent device raises `DeviceError` with what to check or install.
+Sources are single-pass. RS times are integer nanoseconds on the RS camera clock; event times
+are integer microseconds on the event clock.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from drivers.stream_decoder import StreamDecoder
+
+__all__ = [
+    "DecodedPacket",
+    "DeviceInfo",
+    "EventPacket",
+    "EventSource",
+    "FrameSource",
+    "ReadoutDirection",
+    "RSFrame",
+    "decode_packets",
+]
+
+
+class ReadoutDirection(str, Enum):
+    """Order in which the RS sensor reads its rows."""
+
+    TOP_TO_BOTTOM = "top_to_bottom"
+    BOTTOM_TO_TOP = "bottom_to_top"
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    """What a backend says about its device."""
+
+    model: str
+    serial: str
+    width: int
+    height: int
+    backend: str  # "sim", "replay", "lucid", "genicam", "prophesee"
+    firmware: str = ""
+    extra: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RSFrame:
+    """One rolling-shutter frame with its own timing.
+
+    Row r (counted in readout order) is exposed over
+    [exposure_start_ns + r * line_time_ns, ... + exposure_ns] on the RS camera clock.
+
+    Attributes:
+        image: (H, W) mono, (H, W, 3) RGB, or (H, W) Bayer mosaic; uint8, or uint16 holding
+            `bit_depth` significant bits.
+        pixel_format: "mono8", "mono16", "rgb8", "bayer_rggb8", ... (ROS sensor_msgs encodings).
+        bit_depth: significant bits per sample (8 or 12).
+        frame_id: camera frame counter (gaps mean dropped frames).
+        exposure_start_ns: start of exposure of the first row read out, camera clock.
+        exposure_ns, line_time_ns: exposure per row and row-to-row delay.
+        readout: readout direction.
+        host_time_ns: host clock when the frame arrived.
+    """
+
+    image: np.ndarray
+    pixel_format: str
+    bit_depth: int
+    frame_id: int
+    exposure_start_ns: int
+    exposure_ns: int
+    line_time_ns: int
+    readout: ReadoutDirection = ReadoutDirection.TOP_TO_BOTTOM
+    host_time_ns: int = 0
+
+    @property
+    def height(self) -> int:
+        return int(self.image.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.image.shape[1])
+
+    def row_start_ns(self) -> np.ndarray:
+        """(H,) exposure start of each image row (top row first), camera clock, ns."""
+        order = np.arange(self.height, dtype=np.int64)
+        if self.readout is ReadoutDirection.BOTTOM_TO_TOP:
+            order = order[::-1]
+        return self.exposure_start_ns + order * self.line_time_ns
+
+    @property
+    def readout_end_ns(self) -> int:
+        """End of exposure of the last row read out."""
+        return self.exposure_start_ns + (self.height - 1) * self.line_time_ns + self.exposure_ns
+
+
+@dataclass(frozen=True)
+class EventPacket:
+    """A buffer of raw EVT 3.0 words from an event camera, as the sensor sent it.
+
+    Packets are slices of one continuous stream: decode them in order with one decoder
+    (`decode_packets`), since EVT 3.0 words depend on the words before them.
+    """
+
+    data: bytes
+    seq: int
+    width: int
+    height: int
+    host_time_ns: int = 0
+    encoding: str = "evt3"
+
+
+@dataclass(frozen=True)
+class DecodedPacket:
+    packet: EventPacket
+    cd: np.ndarray
+    triggers: np.ndarray
+
+
+def decode_packets(packets: Iterable[EventPacket]) -> Iterator[DecodedPacket]:
+    """Decode a packet stream in order, yielding each packet with its CD and trigger arrays."""
+    decoder: StreamDecoder | None = None
+    for packet in packets:
+        if decoder is None:
+            decoder = StreamDecoder(packet.encoding.upper(), packet.width, packet.height)
+        cd, triggers = decoder.decode(packet.data)
+        yield DecodedPacket(packet, cd, triggers)
+
+
+@runtime_checkable
+class FrameSource(Protocol):
+    """An RS camera: open, iterate frames once, close."""
+
+    info: DeviceInfo
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    def frames(self) -> Iterator[RSFrame]: ...
+
+
+@runtime_checkable
+class EventSource(Protocol):
+    """An event camera: open, iterate raw EVT 3.0 packets once, close."""
+
+    info: DeviceInfo
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    def packets(self) -> Iterator[EventPacket]: ...
+
+
+class Backend:
+    """Context-manager and single-pass plumbing shared by the backends."""
+
+    _opened = False
+    _iterated = False
+
+    def open(self) -> None:
+        self._opened = True
+
+    def close(self) -> None:
+        self._opened = False
+
+    def __enter__(self):  # noqa: ANN204 - returns the concrete backend
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _start_pass(self, what: str) -> None:
+        if not self._opened:
+            raise RuntimeError(f"{type(self).__name__}.{what}(): call open() first (or use `with`)")
+        if self._iterated:
+            raise RuntimeError(f"{type(self).__name__}.{what}() is single-pass and was already iterated")
+        self._iterated = True

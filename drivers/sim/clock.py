@@ -1,0 +1,94 @@
+"""Clocks and sync wiring of the simulated rig.
+
+Three clocks run off the true time tau (seconds): the RS camera's (ns, with an offset), the event
+camera's (us, with an offset and a drift in ppm), and the host's (ns). The RS camera's
+ExposureActive output drives the event camera's Trigger In: a rising edge when the first row
+starts exposing and a falling edge when it stops (or when the last row stops, for cameras whose
+signal spans the whole readout), time-stamped on the event clock with some jitter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ClockModel", "SyncConfig", "trigger_edges"]
+
+
+@dataclass(frozen=True)
+class ClockModel:
+    """event_us = ev_offset_us + tau * 1e6 * (1 + drift_ppm * 1e-6); rs_ns = rs_offset_ns + tau * 1e9.
+
+    The default event offset puts the EVT 3.0 24-bit time wrap (16.777 s) inside the first second.
+    """
+
+    rs_offset_ns: int = 1_000_000_000
+    ev_offset_us: int = 16_500_000
+    drift_ppm: float = 20.0
+    host_offset_ns: int = 1_700_000_000_000_000_000
+    host_latency_ns: int = 3_000_000
+
+    @property
+    def ev_per_rs(self) -> float:
+        """a in event_us = a * rs_ns + b."""
+        return (1.0 + self.drift_ppm * 1e-6) * 1e-3
+
+    @property
+    def ev_at_rs_zero(self) -> float:
+        """b in event_us = a * rs_ns + b."""
+        return self.ev_offset_us - self.ev_per_rs * self.rs_offset_ns
+
+    def rs_ns(self, tau: np.ndarray | float) -> np.ndarray | int:
+        value = self.rs_offset_ns + np.rint(np.asarray(tau, np.float64) * 1e9).astype(np.int64)
+        return int(value) if np.ndim(value) == 0 else value
+
+    def ev_us(self, tau: np.ndarray | float) -> np.ndarray:
+        """Event-clock time in us (float; sensors then round down to whole us)."""
+        return self.ev_offset_us + np.asarray(tau, np.float64) * 1e6 * (1.0 + self.drift_ppm * 1e-6)
+
+    def tau_from_ev(self, ev_us: np.ndarray | float) -> np.ndarray:
+        return (np.asarray(ev_us, np.float64) - self.ev_offset_us) / (1e6 * (1.0 + self.drift_ppm * 1e-6))
+
+    def tau_from_rs(self, rs_ns: np.ndarray | float) -> np.ndarray:
+        return (np.asarray(rs_ns, np.float64) - self.rs_offset_ns) * 1e-9
+
+    def host_ns(self, tau: float) -> int:
+        return int(self.host_offset_ns + round(tau * 1e9) + self.host_latency_ns)
+
+
+@dataclass(frozen=True)
+class SyncConfig:
+    """Trigger wiring and its faults.
+
+    Attributes:
+        enabled: ExposureActive wired to the event camera's Trigger In.
+        channel: trigger channel id in the event stream (IMX636/EVK4 main input is 0).
+        exposure_active: "first_row" (signal spans the first row's exposure) or "all_rows".
+        jitter_us: standard deviation of edge timing noise.
+        drop_trigger_prob: chance that a frame's pair of edges is missing.
+        drop_frame_prob: chance that a frame is lost on its way to the host (it was still exposed).
+    """
+
+    enabled: bool = True
+    channel: int = 0
+    exposure_active: str = "first_row"
+    jitter_us: float = 1.0
+    drop_trigger_prob: float = 0.0
+    drop_frame_prob: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.exposure_active not in ("first_row", "all_rows"):
+            raise ValueError(f"SyncConfig: exposure_active must be first_row or all_rows, not {self.exposure_active!r}")
+
+
+def trigger_edges(start_tau: np.ndarray, end_tau: np.ndarray, clock: ClockModel, sync: SyncConfig,
+                  rng: np.random.Generator) -> np.ndarray:
+    """(N, 2) int64 event-clock us of (rising, falling) edges per frame; -1 where the pair was dropped."""
+    n = len(start_tau)
+    rise = clock.ev_us(start_tau) + rng.normal(0, sync.jitter_us, n)
+    fall = clock.ev_us(end_tau) + rng.normal(0, sync.jitter_us, n)
+    edges = np.stack([np.floor(rise), np.floor(fall)], axis=1).astype(np.int64)
+    dropped = rng.random(n) < sync.drop_trigger_prob
+    edges[dropped] = -1
+    return edges

@@ -1,0 +1,247 @@
+"""The simulated event camera: ESIM-style log-intensity change detection behind the beam splitter.
+
+Each pixel keeps a reference log intensity; when the current log intensity moves by more than the
+pixel's own threshold (C+ up, C- down, spread from pixel to pixel) it emits an event and moves the
+reference by one threshold. The scene is sampled adaptively, so no pixel's log intensity moves by
+more than `max_step` thresholds between samples, and exactly at every discontinuity (blinks);
+event times are interpolated linearly inside each step, rounded down to 1 us on the event clock.
+A refractory period suppresses events that follow too closely, and background activity adds
+random events at a fixed rate per pixel.
+
+The camera sees the scene through the beam splitter: event pixel (u, v) looks at RS pixel
+`rs_from_event @ (u, v, 1)`. The reflected path mirrors the image, so that homography has a
+negative determinant in its 2x2 part.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numba as nb
+import numpy as np
+
+from drivers.sim.scene import Scene
+
+__all__ = ["EventCameraConfig", "EventSimulator", "beam_splitter_homography"]
+
+_LOG_EPS = 0.01  # log(I + eps): keeps the dark end finite, like a photoreceptor's dark current
+
+
+@dataclass(frozen=True)
+class EventCameraConfig:
+    """Event camera settings.
+
+    Attributes:
+        width, height: sensor size.
+        mirror: "horizontal", "vertical" or "none": the flip of the reflected path.
+        scale: event px per RS px (below 1: the event sensor sees a wider field).
+        rotation_deg, offset_px: residual rotation and shift of the event sensor (event px).
+        c_pos, c_neg: mean contrast thresholds (log intensity); c_sigma: pixel-to-pixel spread.
+        refractory_us: minimum time between two events of one pixel.
+        background_hz: background-activity noise rate per pixel.
+        max_step: largest log-intensity change per sample, in thresholds.
+        dt_min_us, dt_max_us: bounds of the adaptive sampling step.
+        packet_us: event-clock length of one packet of raw data.
+    """
+
+    width: int = 640
+    height: int = 360
+    mirror: str = "horizontal"
+    scale: float = 0.92
+    rotation_deg: float = 1.5
+    offset_px: tuple[float, float] = (6.0, -4.0)
+    c_pos: float = 0.25
+    c_neg: float = 0.25
+    c_sigma: float = 0.03
+    refractory_us: float = 50.0
+    background_hz: float = 0.05
+    max_step: float = 0.75
+    dt_min_us: float = 20.0
+    dt_max_us: float = 5000.0
+    packet_us: int = 2000
+
+    def __post_init__(self) -> None:
+        if self.mirror not in ("horizontal", "vertical", "none"):
+            raise ValueError(f"EventCameraConfig: mirror must be horizontal, vertical or none, not {self.mirror!r}")
+
+
+def beam_splitter_homography(config: EventCameraConfig, rs_size: tuple[int, int]) -> np.ndarray:
+    """3x3 homography from RS pixels to event pixels: mirror, scale, rotation and offset about the centres."""
+    rw, rh = rs_size
+    flip = {"horizontal": np.diag([-1.0, 1.0, 1.0]), "vertical": np.diag([1.0, -1.0, 1.0]),
+            "none": np.eye(3)}[config.mirror]
+    a = np.deg2rad(config.rotation_deg)
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    to_rs_center = np.array([[1, 0, -(rw - 1) / 2], [0, 1, -(rh - 1) / 2], [0, 0, 1.0]])
+    to_ev = np.array([[1, 0, (config.width - 1) / 2 + config.offset_px[0]],
+                      [0, 1, (config.height - 1) / 2 + config.offset_px[1]], [0, 0, 1.0]])
+    return to_ev @ rot @ np.diag([config.scale, config.scale, 1.0]) @ flip @ to_rs_center
+
+
+@nb.njit(cache=True, nogil=True)
+def _emit_crossings(l_prev, l_new, l_ref, c_pos, c_neg, last_t, t_prev, t_new, refractory, xs, ys, ps, ts):
+    """Move each pixel's reference across every threshold between l_ref and l_new.
+
+    Returns the number of events written, or -1 if the buffers were too small (nothing is then
+    changed, and the caller retries with larger buffers).
+    """
+    h, w = l_new.shape
+    # First pass: how many crossings, so a too-small buffer leaves the state untouched.
+    needed = 0
+    for y in range(h):
+        for x in range(w):
+            d = l_new[y, x] - l_ref[y, x]
+            if d >= c_pos[y, x]:
+                needed += int(d / c_pos[y, x])
+            elif -d >= c_neg[y, x]:
+                needed += int(-d / c_neg[y, x])
+    if needed > xs.shape[0]:
+        return -1 - needed
+    n = 0
+    span = t_new - t_prev
+    for y in range(h):
+        for x in range(w):
+            ln = l_new[y, x]
+            ref = l_ref[y, x]
+            cp = c_pos[y, x]
+            cn = c_neg[y, x]
+            if ln - ref < cp and ref - ln < cn:
+                continue
+            lp = l_prev[y, x]
+            slope = ln - lp
+            while True:
+                if ln - ref >= cp:
+                    ref += cp
+                    pol = 1
+                elif ref - ln >= cn:
+                    ref -= cn
+                    pol = 0
+                else:
+                    break
+                frac = (ref - lp) / slope if slope != 0.0 else np.float32(0.0)
+                frac = min(max(frac, np.float32(0.0)), np.float32(1.0))
+                t = t_prev + frac * span
+                if t - last_t[y, x] >= refractory:
+                    last_t[y, x] = t
+                    xs[n] = x
+                    ys[n] = y
+                    ps[n] = pol
+                    ts[n] = t
+                    n += 1
+            l_ref[y, x] = ref
+    return n
+
+
+class EventSimulator:
+    """Turns a scene into CD events on the true time axis (seconds), step by step.
+
+    Args:
+        scene: what the RS camera's image plane shows.
+        config: the event camera.
+        rs_from_event: 3x3 homography from event pixels to RS pixels (the inverse of the
+            beam-splitter homography).
+        seed: thresholds, noise.
+        t_start: true time of the first sample.
+    """
+
+    def __init__(self, scene: Scene, config: EventCameraConfig, rs_from_event: np.ndarray, *, seed: int,
+                 t_start: float = 0.0) -> None:
+        self.scene = scene
+        self.config = config
+        self.rs_from_event = rs_from_event
+        self._rng = np.random.default_rng(seed)
+        shape = (config.height, config.width)
+        self._c_pos = np.maximum(self._rng.normal(config.c_pos, config.c_sigma, shape), 0.05).astype(np.float32)
+        self._c_neg = np.maximum(self._rng.normal(config.c_neg, config.c_sigma, shape), 0.05).astype(np.float32)
+        self._t = t_start
+        self._log = self._to_log(self._render(t_start))
+        self._ref = self._log.copy()
+        self._last = np.full(shape, -np.inf)
+        self._dt = config.dt_min_us * 1e-6
+        self._buffers = _EventBuffers(1 << 16)
+
+    def _render(self, t: float) -> np.ndarray:
+        img = self.scene.render_view(self.rs_from_event, (self.config.width, self.config.height), t)
+        if img.ndim == 3:
+            img = img @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+        return np.ascontiguousarray(img, np.float32)
+
+    @staticmethod
+    def _to_log(img: np.ndarray) -> np.ndarray:
+        return cv2.log(img + np.float32(_LOG_EPS))  # OpenCV's SIMD log: the hot spot of each step
+
+    def _log_image(self, t: float) -> tuple[np.ndarray, float]:
+        """Log intensity at t and its largest change since the last sample."""
+        new = self._to_log(self._render(t))
+        return new, float(cv2.minMaxLoc(cv2.absdiff(new, self._log))[1])
+
+    def log_intensity(self, t: float) -> np.ndarray:
+        """The event camera's log intensity at time t (for checks)."""
+        return self._to_log(self._render(t))
+
+    @property
+    def contrast_thresholds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._c_pos, self._c_neg
+
+    def advance(self, t_end: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Simulate up to t_end; returns (x, y, p, t_seconds) of the new events, sorted by time."""
+        cfg = self.config
+        dt_min, dt_max = cfg.dt_min_us * 1e-6, cfg.dt_max_us * 1e-6
+        c_min = min(cfg.c_pos, cfg.c_neg)
+        jumps = list(self.scene.discontinuities(self._t, t_end))
+        parts = []
+        while self._t < t_end:
+            target = min(self._t + self._dt, t_end)
+            if jumps and jumps[0] <= target:
+                # Step exactly to a jump: sample its left limit, then let the jump happen at once.
+                target = jumps.pop(0)
+                parts.append(self._step(self._log_image(np.nextafter(target, -np.inf))[0], target))
+                parts.append(self._step(self._log_image(target)[0], target))
+                continue
+            new, change = self._log_image(target)
+            change /= c_min
+            if change > 1.5 * cfg.max_step and self._dt > dt_min:
+                self._dt = max(self._dt / 2, dt_min)  # too coarse: retry the step finer
+                continue
+            parts.append(self._step(new, target))
+            # Aim the next step at max_step thresholds of change.
+            scale = cfg.max_step / change if change > 0 else 2.0
+            self._dt = float(np.clip(self._dt * min(max(scale, 0.5), 2.0), dt_min, dt_max))
+        parts = [p for p in parts if len(p[0])]
+        if not parts:
+            return np.zeros(0, np.uint16), np.zeros(0, np.uint16), np.zeros(0, np.int16), np.zeros(0)
+        xs, ys, ps, ts = (np.concatenate([p[k] for p in parts]) for k in range(4))
+        return xs, ys, ps, ts
+
+    def _step(self, new: np.ndarray, t_new: float) -> tuple[np.ndarray, ...]:
+        cfg = self.config
+        t_prev = self._t
+        while True:
+            buf = self._buffers
+            n = _emit_crossings(self._log, new, self._ref, self._c_pos, self._c_neg, self._last, t_prev, t_new,
+                                cfg.refractory_us * 1e-6, buf.x, buf.y, buf.p, buf.t)
+            if n >= 0:
+                break
+            self._buffers = _EventBuffers(2 * (-1 - n))
+        xs, ys, ps, ts = buf.x[:n].copy(), buf.y[:n].copy(), buf.p[:n].copy(), buf.t[:n].copy()
+        if cfg.background_hz > 0 and t_new > t_prev:
+            k = self._rng.poisson(cfg.background_hz * cfg.width * cfg.height * (t_new - t_prev))
+            if k:
+                xs = np.concatenate([xs, self._rng.integers(0, cfg.width, k).astype(np.uint16)])
+                ys = np.concatenate([ys, self._rng.integers(0, cfg.height, k).astype(np.uint16)])
+                ps = np.concatenate([ps, self._rng.integers(0, 2, k).astype(np.int16)])
+                ts = np.concatenate([ts, self._rng.uniform(t_prev, t_new, k)])
+        self._log = new
+        self._t = t_new
+        return xs, ys, ps, ts
+
+
+class _EventBuffers:
+    """Reusable output columns for one simulation step."""
+
+    def __init__(self, n: int) -> None:
+        self.x = np.empty(n, np.uint16)
+        self.y = np.empty(n, np.uint16)
+        self.p = np.empty(n, np.int16)
+        self.t = np.empty(n, np.float64)

@@ -1,0 +1,123 @@
+"""The catalogue of simulated scenes, by name, with their parameters.
+
+| name | what moves | what it is for |
+|---|---|---|
+| pan | a textured plane: translation, rotation and zoom, with hand shake | RS skew, training data |
+| translate | a textured plane, pure horizontal translation | the analytic skew check |
+| objects | a slow pan behind independently moving foreground objects | intra-frame occlusion |
+| blade | a fast rotating fan in front of a still background | strong non-rigid RS distortion |
+| static | nothing | zero-event check |
+| charuco | a blinking ChArUco board on a monitor, in several poses | homography calibration |
+| led | a diffuse blinking LED lighting the whole view | line-time calibration |
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from drivers.sim.motion import Blink, PoseSequence, SmoothMotion, placement
+from drivers.sim.scene import BladeLayer, Scene, TextureLayer
+from drivers.sim.textures import TEXTURES, charuco_board_image, load_texture
+
+__all__ = ["SCENES", "make_scene"]
+
+SCENES = ("pan", "translate", "objects", "blade", "static", "charuco", "led")
+_OPTICAL_BLUR_SIGMA = 0.8  # px: real lenses never deliver texel-sharp edges
+
+
+def _background(texture: str, size: tuple[int, int], seed: int, color: bool, margin: float = 2.5) -> np.ndarray:
+    w, h = size
+    tex = load_texture(texture, size=(int(h * margin), int(w * margin)), color=color, seed=seed)
+    return cv2.GaussianBlur(tex, (0, 0), _OPTICAL_BLUR_SIGMA)
+
+
+def _disc_sprite(texture: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
+    d = 2 * radius + 3
+    tex = cv2.resize(texture, (d, d), interpolation=cv2.INTER_AREA)
+    yy, xx = np.mgrid[:d, :d] - (d - 1) / 2
+    alpha = np.clip(radius - np.hypot(xx, yy) + 0.5, 0, 1).astype(np.float32)
+    return np.ascontiguousarray(tex), alpha
+
+
+def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float = 600.0, texture: str = "dead_leaves",
+               color: bool = False, blink_hz: float = 4.0, led_hz: float = 1500.0,
+               board: dict | None = None) -> Scene:
+    """Build a named scene for an RS image of `size` = (width, height).
+
+    Args:
+        speed: typical image speed in px/s (translation of the background, objects, blade tips).
+        texture: background texture, one of `textures.TEXTURES`.
+        blink_hz: board blink rate (charuco); led_hz: LED square-wave rate (led).
+        board: ChArUco options for `textures.charuco_board_image` (squares, dictionary, marker_ratio).
+
+    Raises:
+        ValueError: unknown scene or texture.
+    """
+    if name not in SCENES:
+        raise ValueError(f"make_scene: unknown scene {name!r}; known: {', '.join(SCENES)}")
+    if texture not in TEXTURES:
+        raise ValueError(f"make_scene: unknown texture {texture!r}; known: {', '.join(TEXTURES)}")
+    w, h = size
+    center = ((w - 1) / 2, (h - 1) / 2)
+    rng = np.random.default_rng(seed)
+    params = dict(seed=seed, speed=speed, texture=texture, color=color)
+
+    def plane(**motion) -> TextureLayer:
+        tex = _background(texture, size, seed, color)
+        return TextureLayer(tex, SmoothMotion(base=placement(tex.shape, size), center=center, **motion))
+
+    if name == "translate":
+        layers = (plane(velocity=(speed, 0.0)),)
+    elif name == "static":
+        layers = (plane(),)
+    elif name == "pan":
+        direction = rng.uniform(0, 2 * np.pi)
+        layers = (plane(velocity=(speed * np.cos(direction), speed * np.sin(direction)),
+                        angular_velocity=float(rng.uniform(-0.3, 0.3)) * speed / max(w, h),
+                        zoom_rate=float(rng.uniform(-0.2, 0.2)) * speed / max(w, h),
+                        shake_px=2.0, shake_hz=float(rng.uniform(2, 6))),)
+    elif name == "objects":
+        layers = [plane(velocity=(0.15 * speed, 0.05 * speed))]
+        for k in range(3):
+            sprite_tex = load_texture(TEXTURES[(k * 5 + seed) % 15], size=(256, 256), color=color)
+            radius = int(rng.uniform(0.12, 0.22) * h)
+            tex, alpha = _disc_sprite(sprite_tex, radius)
+            start = (rng.uniform(0.2, 0.8) * w, rng.uniform(0.25, 0.75) * h)
+            heading = rng.uniform(0, 2 * np.pi)
+            motion = SmoothMotion(base=placement(tex.shape, size, center=start), center=start,
+                                  velocity=(speed * np.cos(heading), speed * np.sin(heading)),
+                                  angular_velocity=float(rng.uniform(-2, 2)))
+            layers.append(TextureLayer(tex, motion, alpha=alpha))
+        layers = tuple(layers)
+    elif name == "blade":
+        radius = 0.42 * min(w, h)
+        layers = (plane(), BladeLayer(center=center, radius=radius, rev_per_s=speed / (2 * np.pi * radius),
+                                      blades=3, value=0.04))
+        params["rev_per_s"] = speed / (2 * np.pi * radius)
+    elif name == "charuco":
+        board_img = charuco_board_image(**(board or {}), size=(600, 900))
+        fit = 0.8 * h / board_img.shape[0]  # board height is 80% of the frame at scale 1
+        board_img = cv2.GaussianBlur(0.05 + 0.85 * board_img, (0, 0), _OPTICAL_BLUR_SIGMA)
+        poses = []
+        for _ in range(6):
+            tilt = np.array([[1, 0, 0], [0, 1, 0], [rng.uniform(-4e-4, 4e-4), rng.uniform(-4e-4, 4e-4), 1]])
+            angle, scale = rng.uniform(-0.25, 0.25), fit * rng.uniform(0.55, 0.8)
+            c, s = scale * np.cos(angle), scale * np.sin(angle)
+            rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+            shift = np.array([[1, 0, center[0] + rng.uniform(-0.08, 0.08) * w],
+                              [0, 1, center[1] + rng.uniform(-0.08, 0.08) * h], [0, 0, 1]])
+            to_origin = np.array([[1, 0, -(board_img.shape[1] - 1) / 2], [0, 1, -(board_img.shape[0] - 1) / 2],
+                                  [0, 0, 1]])
+            poses.append(shift @ rot @ tilt @ to_origin)
+        dark = np.full((8, 8), 0.02, np.float32)
+        monitor = TextureLayer(board_img, PoseSequence(tuple(poses), hold_s=1.0),
+                               alpha=np.ones_like(board_img), modulation=Blink(hz=blink_hz, low=0.03))
+        layers = (TextureLayer(dark, SmoothMotion(base=placement(dark.shape, size, scale=max(w, h)))), monitor)
+        params.update(blink_hz=blink_hz, board=board or {}, poses=[p.tolist() for p in poses], hold_s=1.0)
+    else:  # led: a white wall lit by an LED square wave
+        wall = np.full((8, 8), 0.7, np.float32)
+        layers = (TextureLayer(wall, SmoothMotion(base=placement(wall.shape, size, scale=max(w, h))),
+                               modulation=Blink(hz=led_hz, low=0.08, high=1.0)),)
+        params["led_hz"] = led_hz
+    return Scene(size=size, layers=layers, name=name, params=params)
