@@ -10,9 +10,11 @@ intensity. Two ways to render, both exact for the motion model:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import cv2
+import numba as nb
 import numpy as np
 
 from drivers.sim.motion import Blink, Constant, PoseSequence, SmoothMotion
@@ -21,6 +23,24 @@ __all__ = ["BladeLayer", "Scene", "TextureLayer"]
 
 Motion = SmoothMotion | PoseSequence
 Modulation = Blink | Constant
+# What a layer contributes: colour, alpha (None = opaque) and the (x, y) offset of that patch;
+# None when the layer is entirely outside the view.
+Part = tuple[np.ndarray, np.ndarray | None, tuple[int, int]] | None
+
+
+def _bounding_box(view_from_texture: np.ndarray, shape: tuple[int, ...], size: tuple[int, int]):
+    """Pixel box (x0, y0, w, h) of the view that a texture's footprint covers, or None if outside."""
+    h, w = shape[:2]
+    corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], np.float64).T
+    p = view_from_texture @ corners
+    if np.any(p[2] <= 0):  # behind the camera: no box, warp everything
+        return 0, 0, size[0], size[1]
+    xs, ys = p[0] / p[2], p[1] / p[2]
+    x0, x1 = max(int(np.floor(xs.min())) - 2, 0), min(int(np.ceil(xs.max())) + 3, size[0])
+    y0, y1 = max(int(np.floor(ys.min())) - 2, 0), min(int(np.ceil(ys.max())) + 3, size[1])
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return x0, y0, x1 - x0, y1 - y0
 
 
 @dataclass(frozen=True)
@@ -35,7 +55,7 @@ class TextureLayer:
     def _sample(self, image: np.ndarray, map_x: np.ndarray, map_y: np.ndarray, border: int) -> np.ndarray:
         return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=border, borderValue=0)
 
-    def rows(self, xs: np.ndarray, ys: np.ndarray, row_times: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    def rows(self, xs: np.ndarray, ys: np.ndarray, row_times: np.ndarray) -> Part:
         """Colour and alpha on the grid (xs (W,), ys (H,)) with row r at row_times[r]."""
         inv = np.linalg.inv(self.motion.matrices(row_times))  # image -> texture, one per row
         x = xs[None, :]
@@ -47,18 +67,28 @@ class TextureLayer:
         gain = self.modulation.gains(row_times).astype(np.float32)
         color = color * (gain[:, None, None] if color.ndim == 3 else gain[:, None])
         alpha = None if self.alpha is None else self._sample(self.alpha, map_x, map_y, cv2.BORDER_CONSTANT)
-        return color, alpha
+        return color, alpha, (0, 0)
 
-    def view(self, view_to_image: np.ndarray, size: tuple[int, int], t: float) -> tuple[np.ndarray, np.ndarray | None]:
-        """Colour and alpha on a (width, height) grid whose pixels map to image px by `view_to_image`."""
+    def view(self, view_to_image: np.ndarray, size: tuple[int, int], t: float) -> Part:
+        """Colour and alpha on a (width, height) grid whose pixels map to image px by `view_to_image`.
+
+        A foreground object is only warped inside its bounding box: the returned part says where.
+        """
         texture_from_view = np.linalg.inv(self.motion.matrices(np.array([t]))[0]) @ view_to_image
+        x0, y0, w, h = 0, 0, size[0], size[1]
+        if self.alpha is not None:
+            box = _bounding_box(np.linalg.inv(texture_from_view), self.alpha.shape, size)
+            if box is None:
+                return None
+            x0, y0, w, h = box
+            texture_from_view = texture_from_view @ np.array([[1.0, 0, x0], [0, 1, y0], [0, 0, 1]])
         flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-        color = cv2.warpPerspective(self.texture, texture_from_view, size, flags=flags,
+        color = cv2.warpPerspective(self.texture, texture_from_view, (w, h), flags=flags,
                                     borderMode=cv2.BORDER_REFLECT_101)
         color = color * np.float32(self.modulation.gains(np.array([t]))[0])
         alpha = None if self.alpha is None else cv2.warpPerspective(
-            self.alpha, texture_from_view, size, flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        return color, alpha
+            self.alpha, texture_from_view, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return color, alpha, (x0, y0)
 
     def max_speed(self, image_size: tuple[int, int]) -> float:
         return self.motion.max_speed(image_size)
@@ -76,35 +106,64 @@ class BladeLayer:
     rev_per_s: float
     blades: int = 3
     half_width_rad: float = 0.18
-    value: float = 0.05
+    value: float = 0.12
+    edge_px: float = 2.0
 
-    def _alpha(self, x: np.ndarray, y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    def _polar(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         dx, dy = x - self.center[0], y - self.center[1]
-        r = np.hypot(dx, dy)
-        sector = 2 * np.pi / self.blades
-        angle = np.mod(np.arctan2(dy, dx) - 2 * np.pi * self.rev_per_s * t + sector / 2, sector) - sector / 2
-        # Soft one-pixel edges, so motion is continuous at the pixel scale (as optics make it).
-        side = np.clip(self.half_width_rad * r - np.abs(angle) * r + 0.5, 0, 1)
-        rim = np.clip(self.radius - r + 0.5, 0, 1)
-        return (side * rim).astype(np.float32)
+        return np.hypot(dx, dy).astype(np.float32), np.arctan2(dy, dx).astype(np.float32)
 
-    def rows(self, xs: np.ndarray, ys: np.ndarray, row_times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        alpha = self._alpha(xs[None, :], ys[:, None], np.asarray(row_times)[:, None])
-        return np.full_like(alpha, self.value), alpha
+    def _alpha(self, r: np.ndarray, theta: np.ndarray, t: np.ndarray) -> np.ndarray:
+        turn = np.asarray(2 * np.pi * self.rev_per_s * t, np.float64) % (2 * np.pi)
+        r, theta, turn = (np.ascontiguousarray(a) for a in np.broadcast_arrays(r, theta, turn.astype(np.float32)))
+        out = np.empty(r.shape, np.float32)
+        _blade_alpha(r.reshape(-1), theta.reshape(-1), turn.reshape(-1), out.reshape(-1),
+                     2 * np.pi / self.blades, self.half_width_rad, self.radius, self.edge_px)
+        return out
 
-    def view(self, view_to_image: np.ndarray, size: tuple[int, int], t: float) -> tuple[np.ndarray, np.ndarray]:
-        u, v = np.meshgrid(np.arange(size[0], dtype=np.float64), np.arange(size[1], dtype=np.float64))
-        den = view_to_image[2, 0] * u + view_to_image[2, 1] * v + view_to_image[2, 2]
-        x = (view_to_image[0, 0] * u + view_to_image[0, 1] * v + view_to_image[0, 2]) / den
-        y = (view_to_image[1, 0] * u + view_to_image[1, 1] * v + view_to_image[1, 2]) / den
-        alpha = self._alpha(x, y, np.float64(t))
-        return np.full_like(alpha, self.value), alpha
+    def rows(self, xs: np.ndarray, ys: np.ndarray, row_times: np.ndarray) -> Part:
+        r, theta = self._polar(xs[None, :], ys[:, None])
+        alpha = self._alpha(r, theta, np.asarray(row_times)[:, None])
+        return np.full_like(alpha, self.value), alpha, (0, 0)
+
+    def view(self, view_to_image: np.ndarray, size: tuple[int, int], t: float) -> Part:
+        r, theta = _view_polar(self, view_to_image.tobytes(), size)
+        alpha = self._alpha(r, theta, np.float64(t))
+        return np.full_like(alpha, self.value), alpha, (0, 0)
 
     def max_speed(self, image_size: tuple[int, int]) -> float:
         return 2 * np.pi * abs(self.rev_per_s) * self.radius
 
     def discontinuities(self, t0: float, t1: float) -> np.ndarray:
         return np.zeros(0)
+
+
+@nb.njit(cache=True, nogil=True)
+def _blade_alpha(r, theta, turn, out, sector, half_width, radius, edge_px):
+    # Edges blurred over about two pixels, as optics deliver them: keeps the log-intensity
+    # gradient (and so the event simulator's step count) finite at the dark blade's edge.
+    reach = radius + edge_px
+    for i in range(r.shape[0]):
+        ri = r[i]
+        if ri >= reach:
+            out[i] = 0.0
+            continue
+        f = (theta[i] - turn[i]) / sector
+        a = (f - np.floor(f + 0.5)) * sector
+        side = min(max((half_width * ri - abs(a) * ri) / edge_px + 0.5, 0.0), 1.0)
+        rim = min(max((radius - ri) / edge_px + 0.5, 0.0), 1.0)
+        out[i] = side * rim
+
+
+@functools.lru_cache(maxsize=8)
+def _view_polar(blade: BladeLayer, matrix: bytes, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Polar coordinates about the hub of every pixel of a view: fixed, so computed once per view."""
+    view_to_image = np.frombuffer(matrix, np.float64).reshape(3, 3)
+    u, v = np.meshgrid(np.arange(size[0], dtype=np.float64), np.arange(size[1], dtype=np.float64))
+    den = view_to_image[2, 0] * u + view_to_image[2, 1] * v + view_to_image[2, 2]
+    x = (view_to_image[0, 0] * u + view_to_image[0, 1] * v + view_to_image[0, 2]) / den
+    y = (view_to_image[1, 0] * u + view_to_image[1, 1] * v + view_to_image[1, 2]) / den
+    return blade._polar(x, y)
 
 
 Layer = TextureLayer | BladeLayer
@@ -127,12 +186,17 @@ class Scene:
         first = self.layers[0]
         return 3 if isinstance(first, TextureLayer) and first.texture.ndim == 3 else 1
 
-    def _composite(self, parts: list[tuple[np.ndarray, np.ndarray | None]]) -> np.ndarray:
+    def _composite(self, parts: list[Part]) -> np.ndarray:
         out = parts[0][0].astype(np.float32, copy=True)
-        for color, alpha in parts[1:]:
+        for part in parts[1:]:
+            if part is None:
+                continue
+            color, alpha, (x0, y0) = part
+            h, w = alpha.shape
+            region = out[y0:y0 + h, x0:x0 + w]
             a = alpha[..., None] if out.ndim == 3 else alpha
             c = color if color.ndim == out.ndim else (color[..., None] if out.ndim == 3 else color.mean(-1))
-            out += a * (c - out)
+            region += a * (c - region)
         return out
 
     def render_rows(self, row_times: np.ndarray) -> np.ndarray:

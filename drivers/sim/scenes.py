@@ -33,11 +33,13 @@ def _background(texture: str, size: tuple[int, int], seed: int, color: bool, mar
 
 
 def _disc_sprite(texture: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
-    d = 2 * radius + 3
-    tex = cv2.resize(texture, (d, d), interpolation=cv2.INTER_AREA)
+    """A round object cut from a texture; lifted off black and blurred like any optical image."""
+    d = 2 * radius + 7
+    tex = 0.05 + 0.9 * cv2.resize(texture, (d, d), interpolation=cv2.INTER_AREA)
     yy, xx = np.mgrid[:d, :d] - (d - 1) / 2
     alpha = np.clip(radius - np.hypot(xx, yy) + 0.5, 0, 1).astype(np.float32)
-    return np.ascontiguousarray(tex), alpha
+    blur = (0, 0), _OPTICAL_BLUR_SIGMA
+    return np.ascontiguousarray(cv2.GaussianBlur(tex, *blur)), cv2.GaussianBlur(alpha, *blur)
 
 
 def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float = 600.0, texture: str = "dead_leaves",
@@ -93,7 +95,7 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
     elif name == "blade":
         radius = 0.42 * min(w, h)
         layers = (plane(), BladeLayer(center=center, radius=radius, rev_per_s=speed / (2 * np.pi * radius),
-                                      blades=3, value=0.04))
+                                      blades=3))
         params["rev_per_s"] = speed / (2 * np.pi * radius)
     elif name == "charuco":
         board_img = charuco_board_image(**(board or {}), size=(600, 900))
