@@ -14,7 +14,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-__all__ = ["EVT3_STATE_SIZE", "decode_evt3_words", "encode_evt3_words"]
+__all__ = ["EVT3_STATE_SIZE", "count_evt3_events", "decode_evt3_words", "encode_evt3_words"]
 
 ADDR_Y, ADDR_Y_EM, ADDR_X, VECT_BASE_X, VECT_12, VECT_8 = 0x0, 0x1, 0x2, 0x3, 0x4, 0x5
 TIME_LOW, TIME_HIGH, EXT_TRIGGER = 0x6, 0x8, 0xA
@@ -266,3 +266,23 @@ def encode_evt3_words(x, y, p, t, tp, tt, tid, width, state, out):
 def encode_capacity(n_events: int, t_span_us: int) -> int:
     """Upper bound on the words `encode_evt3_words` writes for `n_events` spanning `t_span_us`."""
     return 4 * n_events + 2 * (max(t_span_us, 0) >> 12) // _STRIDE + 16
+
+
+@nb.njit(cache=True, nogil=True)
+def count_evt3_events(words):
+    """CD events in a run of EVT 3.0 words (ADDR_X words plus vector bits), without decoding.
+
+    For progress displays: it ignores geometry and the start-at-TIME_HIGH rule.
+    """
+    n = 0
+    for i in range(words.shape[0]):
+        w = np.int64(words[i])
+        kind = w >> 12
+        if kind == ADDR_X:
+            n += 1
+        elif kind == VECT_12 or kind == VECT_8:
+            m = w & 0xFFF if kind == VECT_12 else w & 0xFF
+            while m:
+                m &= m - 1
+                n += 1
+    return n

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -31,7 +31,7 @@ __all__ = [
 ]
 
 
-class ReadoutDirection(str, Enum):
+class ReadoutDirection(StrEnum):
     """Order in which the RS sensor reads its rows."""
 
     TOP_TO_BOTTOM = "top_to_bottom"

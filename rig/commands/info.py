@@ -1,0 +1,89 @@
+"""`rig info FILE`: describe an event file (.raw, .dat) or a session (.mcap)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+_EVENT_SUFFIXES = {".raw", ".dat"}
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("info", help="describe an event file (.raw, .dat) or a session (.mcap)",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("file", help="Prophesee RAW (EVT 2.0/2.1/3.0), DAT, or session MCAP")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    path = Path(args.file)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    if path.suffix.lower() == ".mcap" or _is_mcap(path):
+        from rig.session_info import summarize_session
+
+        summary = summarize_session(path)
+        print(json.dumps(summary, indent=2) if args.json else format_session(summary))
+        return 0
+    if path.suffix.lower() not in _EVENT_SUFFIXES:
+        from drivers.event_files import read_raw_header
+
+        read_raw_header(path)  # a RAW file by another name passes; anything else says why
+    from drivers.event_summary import summarize_event_file
+
+    summary = summarize_event_file(path)
+    print(json.dumps(summary, indent=2) if args.json else format_events(summary))
+    return 0
+
+
+def _is_mcap(path: Path) -> bool:
+    with open(path, "rb") as f:
+        return f.read(8) == b"\x89MCAP0\r\n"
+
+
+def format_events(s: dict) -> str:
+    lines = [
+        f"file        {s['file']}",
+        f"encoding    {s['encoding']}",
+        f"geometry    {s['width']}x{s['height']}",
+        f"events      {s['events']} (ON {s['on']}, OFF {s['off']})",
+    ]
+    if s["t_min"] is not None:
+        rate = f"{s['rate_ev_per_s'] / 1e6:.3f} Mev/s" if s["rate_ev_per_s"] else "n/a"
+        lines.append(f"time        {s['t_min']} .. {s['t_max']} us ({s['duration_s']:.6f} s), mean rate {rate}")
+    lines.append(f"triggers    {s['triggers']}")
+    for channel, edges in s["triggers_by_channel"].items():
+        lines.append(f"  channel {channel}: {edges['rising']} rising, {edges['falling']} falling")
+    if s["dropped_outside_geometry"]:
+        lines.append(f"dropped     {s['dropped_outside_geometry']} events outside the geometry")
+    if s["trailing_bytes"]:
+        lines.append(f"truncated   {s['trailing_bytes']} trailing bytes ignored")
+    return "\n".join(lines)
+
+
+def format_session(s: dict) -> str:
+    lines = [f"file        {s['file']}", f"duration    {s['duration_s']:.3f} s"]
+    for topic, n in sorted(s["topics"].items()):
+        lines.append(f"  {topic:18s} {n} messages")
+    if s["frames"]:
+        w, h, fmt = s["frame_size"]
+        lines.append(f"frames      {s['frames']} x {w}x{h} {fmt}, {s['frame_rate_hz'] or 0:.2f} fps")
+    if s["event_packets"]:
+        gw, gh = s["event_geometry"]
+        rate = (s["event_rate_ev_per_s"] or 0) / 1e6
+        lines.append(f"events      {s['events']} in {s['event_packets']} packets, {gw}x{gh}, {rate:.2f} Mev/s, "
+                     f"{s['triggers']} trigger edges")
+    if s["drops"] is not None:
+        lines.append(f"drops       frames {s['drops']['frames']}, event packets {s['drops']['event_packets']}")
+    else:
+        lines.append("drops       unknown: the recording did not finish (no 'recording' record)")
+    for name, gaps in (s["gaps"] or {}).items():
+        for gap in gaps:
+            lines.append(f"gap         {name}: {gap['seconds']:.1f} s")
+    for role, dev in s["devices"].items():
+        lines.append(f"device      {role}: {dev.get('model')} {dev.get('serial')} ({dev.get('backend')})")
+    lines.append(f"calibration {'present' if s['calibration'] else 'none'}")
+    lines.append(f"truth       {'present (simulated session)' if s['truth'] else 'none'}")
+    return "\n".join(lines)

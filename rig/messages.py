@@ -1,0 +1,144 @@
+"""Session topics and their ROS 2 message definitions (written as CDR, no ROS install needed).
+
+| topic | type | what |
+|---|---|---|
+| /rs/image | sensor_msgs/msg/Image | RS frames; header.stamp = exposure start of the first row, RS clock |
+| /rs/readout | hybrid_rig_msgs/msg/RSReadout | each frame's timing (ours) |
+| /events | event_camera_msgs/msg/EventPacket | raw EVT 3.0 bytes as the sensor sent them, triggers included |
+| /truth/gs_image | sensor_msgs/msg/Image | simulated sessions only: sharp GS image (mono16, linear) at header.stamp |
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.interface import EventPacket, ReadoutDirection, RSFrame
+
+__all__ = [
+    "EVENTS_TOPIC",
+    "IMAGE_TOPIC",
+    "MSGDEFS",
+    "READOUT_TOPIC",
+    "TRUTH_IMAGE_TOPIC",
+    "frame_from_messages",
+    "frame_messages",
+    "packet_from_message",
+    "packet_message",
+]
+
+IMAGE_TOPIC = "/rs/image"
+READOUT_TOPIC = "/rs/readout"
+EVENTS_TOPIC = "/events"
+TRUTH_IMAGE_TOPIC = "/truth/gs_image"
+
+_SEPARATOR = "=" * 80
+_HEADER = """std_msgs/Header header"""
+_DEPS = f"""{_SEPARATOR}
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+{_SEPARATOR}
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec"""
+
+MSGDEFS = {
+    "sensor_msgs/msg/Image": f"""{_HEADER}
+uint32 height
+uint32 width
+string encoding
+uint8 is_bigendian
+uint32 step
+uint8[] data
+{_DEPS}""",
+    "event_camera_msgs/msg/EventPacket": f"""{_HEADER}
+uint32 height
+uint32 width
+uint64 seq
+uint64 time_base
+string encoding
+bool is_bigendian
+uint8[] events
+{_DEPS}""",
+    "hybrid_rig_msgs/msg/RSReadout": """# Timing of one rolling-shutter frame (all times in ns).
+uint64 frame_id
+int64 exposure_start_ns    # start of exposure of the first row read out, RS camera clock
+int64 exposure_ns          # exposure of each row
+int64 line_time_ns         # delay between consecutive rows' exposure starts
+uint32 rows
+string readout             # top_to_bottom or bottom_to_top
+uint8 bit_depth
+int64 camera_timestamp_ns  # the camera's own frame timestamp
+int64 host_time_ns         # host clock when the frame arrived""",
+}
+IMAGE_TYPE, EVENTS_TYPE, READOUT_TYPE = MSGDEFS
+
+_CHANNELS = {"mono8": 1, "mono16": 1, "rgb8": 3, "32FC1": 1}
+_BYTES = {"mono8": 1, "mono16": 2, "rgb8": 1, "32FC1": 4}
+_DTYPES = {"mono8": np.uint8, "mono16": np.dtype("<u2"), "rgb8": np.uint8, "32FC1": np.dtype("<f4")}
+
+
+def stamp(ns: int) -> dict:
+    return {"sec": int(ns // 1_000_000_000), "nanosec": int(ns % 1_000_000_000)}
+
+
+def stamp_ns(msg_stamp) -> int:
+    return int(msg_stamp.sec) * 1_000_000_000 + int(msg_stamp.nanosec)
+
+
+def image_message(image: np.ndarray, encoding: str, stamp_time_ns: int, frame_id: str) -> dict:
+    channels = 1 if image.ndim == 2 else image.shape[2]
+    if encoding.startswith("bayer_"):
+        channels, width_bytes = 1, (2 if encoding.endswith("16") else 1)
+    else:
+        width_bytes = _BYTES[encoding]
+    data = np.ascontiguousarray(image.astype(image.dtype.newbyteorder("<"), copy=False))
+    return {"header": {"stamp": stamp(stamp_time_ns), "frame_id": frame_id}, "height": image.shape[0],
+            "width": image.shape[1], "encoding": encoding, "is_bigendian": 0,
+            "step": image.shape[1] * channels * width_bytes, "data": data.tobytes()}
+
+
+def image_from_message(msg) -> np.ndarray:
+    """The pixel array of a decoded sensor_msgs/Image (mono8/16, rgb8, bayer_*8/16, 32FC1)."""
+    encoding = msg.encoding
+    if encoding.startswith("bayer_"):
+        dtype, channels = (np.dtype("<u2") if encoding.endswith("16") else np.uint8), 1
+    elif encoding in _DTYPES:
+        dtype, channels = _DTYPES[encoding], _CHANNELS[encoding]
+    else:
+        raise ValueError(f"unsupported image encoding {encoding!r}")
+    if msg.is_bigendian:
+        dtype = np.dtype(dtype).newbyteorder(">")
+    shape = (msg.height, msg.width) if channels == 1 else (msg.height, msg.width, channels)
+    row = msg.width * channels * np.dtype(dtype).itemsize
+    raw = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.step)[:, :row]
+    return np.ascontiguousarray(raw).view(dtype).reshape(shape)
+
+
+def frame_messages(frame: RSFrame) -> tuple[dict, dict]:
+    """The /rs/image and /rs/readout messages of one frame."""
+    image = image_message(frame.image, frame.pixel_format, frame.exposure_start_ns, "rs")
+    readout = {"frame_id": frame.frame_id, "exposure_start_ns": frame.exposure_start_ns,
+               "exposure_ns": frame.exposure_ns, "line_time_ns": frame.line_time_ns, "rows": frame.height,
+               "readout": frame.readout.value, "bit_depth": frame.bit_depth,
+               "camera_timestamp_ns": frame.exposure_start_ns, "host_time_ns": frame.host_time_ns}
+    return image, readout
+
+
+def frame_from_messages(image_msg, readout_msg) -> RSFrame:
+    return RSFrame(image=image_from_message(image_msg), pixel_format=image_msg.encoding,
+                   bit_depth=int(readout_msg.bit_depth), frame_id=int(readout_msg.frame_id),
+                   exposure_start_ns=int(readout_msg.exposure_start_ns), exposure_ns=int(readout_msg.exposure_ns),
+                   line_time_ns=int(readout_msg.line_time_ns), readout=ReadoutDirection(readout_msg.readout),
+                   host_time_ns=int(readout_msg.host_time_ns))
+
+
+def packet_message(packet: EventPacket) -> dict:
+    return {"header": {"stamp": stamp(packet.host_time_ns), "frame_id": "events"}, "height": packet.height,
+            "width": packet.width, "seq": packet.seq, "time_base": 0, "encoding": packet.encoding,
+            "is_bigendian": False, "events": packet.data}
+
+
+def packet_from_message(msg) -> EventPacket:
+    return EventPacket(data=bytes(msg.events), seq=int(msg.seq), width=int(msg.width), height=int(msg.height),
+                       host_time_ns=stamp_ns(msg.header.stamp), encoding=msg.encoding)

@@ -1,0 +1,226 @@
+"""Record an RS camera and an event camera into one session, without ever blocking a camera on disk.
+
+Each source runs on its own thread and hands its items to the writer thread through a bounded
+queue. A live camera whose queue is full drops the item and the drop is counted (and stored in
+the file); a simulated or replayed source, which has no sensor to overrun, waits instead. A
+source that fails or stalls ends or pauses only its own stream: the gap is recorded and the other
+stream goes on. A disk error stops the recording, and the file is closed as far as it can be
+(what was written stays recoverable with `rig recover`).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from drivers.evt3 import count_evt3_events
+from drivers.interface import EventPacket, EventSource, FrameSource, RSFrame
+from rig.session_writer import SessionWriter
+
+__all__ = ["RecordingResult", "StreamStats", "record"]
+
+STALL_S = 2.0  # a stream silent this long is a gap in the session
+
+
+@dataclass
+class StreamStats:
+    """What one stream delivered."""
+
+    items: int = 0
+    bytes: int = 0
+    events: int = 0
+    dropped: int = 0
+    error: str | None = None
+    gaps: list[dict] = field(default_factory=list)
+    last_host_ns: int = 0
+
+
+@dataclass
+class RecordingResult:
+    frames: StreamStats
+    events: StreamStats
+    truth_images: int
+    wall_s: float
+    stopped_by: str  # "end", "duration", "interrupt", "disk"
+    error: str | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        f, e = self.frames, self.events
+        lines = [f"recorded {self.wall_s:.1f} s: {f.items} frames, {e.items} event packets "
+                 f"({e.events / 1e6:.2f} M events, {e.bytes / 1e6:.1f} MB); "
+                 f"drops: frames {f.dropped}, event packets {e.dropped}"]
+        for name, s in (("frames", f), ("events", e)):
+            if s.error:
+                lines.append(f"{name} stream failed: {s.error}")
+            for gap in s.gaps:
+                lines.append(f"{name} stream gap of {gap['seconds']:.1f} s")
+        if self.error:
+            lines.append(f"recording stopped: {self.error}")
+        return "\n".join(lines)
+
+
+class _Stream:
+    def __init__(self, name: str, items: Iterator, *, live: bool, capacity: int) -> None:
+        self.name = name
+        self.items = items
+        self.live = live
+        self.queue: queue.Queue = queue.Queue(maxsize=capacity)
+        self.stats = StreamStats()
+        self.done = threading.Event()
+        self.last_item = time.monotonic()
+
+    def produce(self, stop: threading.Event) -> None:
+        try:
+            for item in self.items:
+                now = time.monotonic()
+                if now - self.last_item > STALL_S:
+                    self.stats.gaps.append({"seconds": now - self.last_item, "after_item": self.stats.items})
+                self.last_item = now
+                if stop.is_set():
+                    break
+                if self.live:
+                    try:
+                        self.queue.put_nowait(item)
+                    except queue.Full:
+                        self.stats.dropped += 1
+                else:
+                    while not stop.is_set():
+                        try:
+                            self.queue.put(item, timeout=0.1)
+                            break
+                        except queue.Full:
+                            continue
+        except Exception as error:  # noqa: BLE001 - a failing camera ends its own stream, not the recording
+            self.stats.error = f"{type(error).__name__}: {error}"
+        finally:
+            self.done.set()
+
+
+def record(writer: SessionWriter, frames: FrameSource | None, events: EventSource | None, *,
+           duration_s: float | None = None, truth: Iterator[tuple[np.ndarray, int, int]] | None = None,
+           stop: threading.Event | None = None, progress: Callable[[str], None] | None = None,
+           frame_queue: int = 16, packet_queue: int = 512) -> RecordingResult:
+    """Record until the sources end, `duration_s` of wall time passes, or `stop` is set.
+
+    Args:
+        writer: the open session; it is finished (summary written, file closed) before returning.
+        frames, events: opened sources (either may be None).
+        truth: simulated sessions: (gs_image, rs_time_ns, log_time_ns) to store as ground truth.
+        progress: called about twice a second with a one-line status.
+    """
+    stop = stop or threading.Event()
+    streams: list[_Stream] = []
+    if frames is not None:
+        streams.append(_Stream("frames", frames.frames(), live=_is_live(frames), capacity=frame_queue))
+    if events is not None:
+        streams.append(_Stream("events", events.packets(), live=_is_live(events), capacity=packet_queue))
+    if truth is not None:
+        streams.append(_Stream("truth", truth, live=False, capacity=8))
+    by_name = {s.name: s for s in streams}
+    threads = [threading.Thread(target=s.produce, args=(stop,), name=f"rig-{s.name}", daemon=True) for s in streams]
+    start = time.monotonic()
+    for t in threads:
+        t.start()
+    stopped_by, error = "end", None
+    last_progress = 0.0
+    truth_count = 0
+    try:
+        while True:
+            wrote = False
+            for s in streams:
+                try:
+                    item = s.queue.get_nowait()
+                except queue.Empty:
+                    continue
+                wrote = True
+                truth_count += _write(writer, s, item)
+            elapsed = time.monotonic() - start
+            if duration_s is not None and elapsed >= duration_s and not stop.is_set():
+                stopped_by = "duration"
+                stop.set()
+            if not wrote:
+                if all(s.done.is_set() and s.queue.empty() for s in streams):
+                    break
+                time.sleep(0.002)
+            if progress and elapsed - last_progress >= 0.5:
+                last_progress = elapsed
+                progress(_progress_line(elapsed, by_name))
+    except KeyboardInterrupt:
+        stopped_by = "interrupt"
+    except OSError as err:
+        stopped_by, error = "disk", f"cannot write {writer.path}: {err.strerror or err}"
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=5)
+        if stopped_by == "interrupt":
+            _drain(writer, streams)
+        end = time.monotonic()
+        for s in streams:
+            # A stream still running but silent at the end is a gap; one that ended is not.
+            if end - s.last_item > STALL_S and s.name != "truth" and not s.done.is_set():
+                s.stats.gaps.append({"seconds": end - s.last_item, "after_item": s.stats.items, "until_end": True})
+    result = RecordingResult(frames=by_name["frames"].stats if "frames" in by_name else StreamStats(),
+                             events=by_name["events"].stats if "events" in by_name else StreamStats(),
+                             truth_images=truth_count, wall_s=time.monotonic() - start, stopped_by=stopped_by,
+                             error=error)
+    try:
+        writer.add_metadata("recording", result.to_dict())
+        writer.finish()
+    except OSError as err:
+        result.error = result.error or f"cannot finish {writer.path}: {err.strerror or err}"
+        result.stopped_by = "disk"
+    return result
+
+
+def _is_live(source: object) -> bool:
+    return getattr(getattr(source, "info", None), "backend", "") not in ("sim", "replay")
+
+
+def _write(writer: SessionWriter, stream: _Stream, item: object) -> int:
+    if isinstance(item, RSFrame):
+        writer.write_frame(item)
+        stream.stats.bytes += item.image.nbytes
+        stream.stats.last_host_ns = item.host_time_ns
+    elif isinstance(item, EventPacket):
+        writer.write_packet(item)
+        stream.stats.bytes += len(item.data)
+        stream.stats.events += int(count_evt3_events(np.frombuffer(item.data[: len(item.data) // 2 * 2], "<u2")))
+        stream.stats.last_host_ns = item.host_time_ns
+    else:
+        image, rs_time_ns, log_time_ns = item
+        writer.write_truth_image(image, rs_time_ns, log_time_ns)
+        stream.stats.items += 1
+        return 1
+    stream.stats.items += 1
+    return 0
+
+
+def _drain(writer: SessionWriter, streams: list[_Stream]) -> None:
+    """After Ctrl-C: write what the cameras already delivered, so nothing captured is lost."""
+    for s in streams:
+        while True:
+            try:
+                _write(writer, s, s.queue.get_nowait())
+            except queue.Empty:
+                break
+
+
+def _progress_line(elapsed: float, streams: dict[str, _Stream]) -> str:
+    f = streams.get("frames")
+    e = streams.get("events")
+    parts = [f"{elapsed:6.1f} s"]
+    if f:
+        parts.append(f"{f.stats.items} frames")
+    if e:
+        parts.append(f"{e.stats.events / max(elapsed, 1e-9) / 1e6:.2f} Mev/s")
+    parts.append("drops " + "/".join(str(s.stats.dropped) for s in (f, e) if s))
+    return " | ".join(parts)

@@ -1,0 +1,60 @@
+"""Summaries of session files for `rig info`: topics, counts, duration, rates, drops, devices."""
+
+from __future__ import annotations
+
+import os
+
+from drivers.interface import decode_packets
+from rig.session_reader import SessionReader
+
+__all__ = ["CALIBRATION_ATTACHMENT", "summarize_session"]
+
+CALIBRATION_ATTACHMENT = "calibration.json"
+
+
+def summarize_session(path: str | os.PathLike) -> dict:
+    """Read a session once (events decoded to count them exactly) and return JSON-ready facts."""
+    with SessionReader(path) as session:
+        counts = session.topic_counts()
+        start, end = session.time_range_ns()
+        meta = session.metadata()
+        events = triggers = 0
+        geometry = None
+        t_range = [None, None]
+        for d in decode_packets(session.packets()):
+            geometry = geometry or [d.packet.width, d.packet.height]
+            events += len(d.cd)
+            triggers += len(d.triggers)
+            if len(d.cd):
+                lo, hi = int(d.cd["t"][0]), int(d.cd["t"][-1])
+                t_range = [lo if t_range[0] is None else min(t_range[0], lo), max(t_range[1] or hi, hi)]
+        frame_size = None
+        for frame in session.frames():
+            frame_size = [frame.width, frame.height, frame.pixel_format]
+            break
+        recording = meta.get("recording", {})
+        duration = (end - start) / 1e9 if end > start else 0.0
+        n_frames = counts.get("/rs/image", 0)
+        return {
+            "file": str(session.path),
+            "topics": counts,
+            "duration_s": duration,
+            "frames": n_frames,
+            "frame_rate_hz": n_frames / duration if duration > 0 else None,
+            "frame_size": frame_size,
+            "event_packets": counts.get("/events", 0),
+            "events": events,
+            "event_rate_ev_per_s": events / duration if duration > 0 else None,
+            "event_geometry": geometry,
+            "event_time_us": t_range,
+            "triggers": triggers,
+            "drops": {"frames": recording.get("frames", {}).get("dropped"),
+                      "event_packets": recording.get("events", {}).get("dropped")} if recording else None,
+            "gaps": {name: recording.get(name, {}).get("gaps", []) for name in ("frames", "events")}
+            if recording else None,
+            "complete": bool(recording),
+            "devices": meta.get("devices", {}),
+            "software": meta.get("software", {}).get("version"),
+            "calibration": CALIBRATION_ATTACHMENT in session.attachment_names(),
+            "truth": "truth" in meta or counts.get("/truth/gs_image", 0) > 0,
+        }

@@ -1,0 +1,135 @@
+"""Read a session back: its summary, metadata, frames, event packets and (simulated) ground truth.
+
+A file without a summary (a recording cut short) is refused with a message that names
+`rig recover`; anything that is not an MCAP session says so in one line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap_ros2.decoder import DecoderFactory
+
+from drivers.interface import EventPacket, RSFrame
+from rig import messages
+from rig.errors import SessionError
+
+__all__ = ["SessionReader"]
+
+_MAGIC = b"\x89MCAP0\r\n"
+
+
+class SessionReader:
+    """An open session file (keep it open while iterating; close or use `with`)."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        try:
+            self._file = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        except OSError as error:
+            raise SessionError(f"{self.path}: cannot open: {error.strerror}") from None
+        if self._file.read(8) != _MAGIC:
+            self._file.close()
+            raise SessionError(f"{self.path}: not an MCAP file (wrong magic bytes)")
+        self._file.seek(0)
+        self._reader = SeekingReader(self._file, decoder_factories=[DecoderFactory()])
+        try:
+            self.summary = self._reader.get_summary()
+        except (McapError, ValueError, OSError, EOFError) as error:
+            self._file.close()
+            raise SessionError(f"{self.path}: session is truncated or corrupt ({type(error).__name__}); "
+                               f"`rig recover {self.path} --out fixed.mcap` salvages its complete chunks") from None
+        if self.summary is None:
+            self._file.close()
+            raise SessionError(f"{self.path}: session has no summary (recording cut short?); "
+                               f"`rig recover {self.path} --out fixed.mcap` salvages it")
+        self._metadata: dict[str, dict] | None = None
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> SessionReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- summary ------------------------------------------------------------------------------
+    def topic_counts(self) -> dict[str, int]:
+        stats = self.summary.statistics
+        counts = stats.channel_message_counts if stats else {}
+        return {ch.topic: counts.get(cid, 0) for cid, ch in self.summary.channels.items()}
+
+    def time_range_ns(self) -> tuple[int, int]:
+        stats = self.summary.statistics
+        return (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
+
+    def metadata(self) -> dict[str, dict]:
+        """Every metadata record as name -> {key: value}, JSON values decoded."""
+        if self._metadata is None:
+            out = {}
+            try:
+                for record in self._reader.iter_metadata():
+                    out[record.name] = {k: _json_or_text(v) for k, v in record.metadata.items()}
+            except McapError as error:
+                raise SessionError(f"{self.path}: cannot read metadata: {error}") from None
+            self._metadata = out
+        return self._metadata
+
+    def attachment(self, name: str) -> bytes | None:
+        try:
+            for record in self._reader.iter_attachments():
+                if record.name == name:
+                    return bytes(record.data)
+        except McapError as error:
+            raise SessionError(f"{self.path}: cannot read attachments: {error}") from None
+        return None
+
+    def attachment_names(self) -> list[str]:
+        return [a.name for a in self.summary.attachment_indexes]
+
+    # --- data ---------------------------------------------------------------------------------
+    def _decoded(self, topics: list[str]) -> Iterator:
+        try:
+            for _, channel, message, decoded in self._reader.iter_decoded_messages(topics=topics):
+                yield channel.topic, message, decoded
+        except McapError as error:
+            raise SessionError(f"{self.path}: corrupt data: {error}") from None
+
+    def frames(self) -> Iterator[RSFrame]:
+        """RS frames in recording order."""
+        pending: dict[tuple[int, int], dict] = {}
+        for topic, message, decoded in self._decoded([messages.IMAGE_TOPIC, messages.READOUT_TOPIC]):
+            key = (message.log_time, message.sequence)
+            parts = pending.setdefault(key, {})
+            parts[topic] = decoded
+            if len(parts) == 2:
+                del pending[key]
+                try:
+                    yield messages.frame_from_messages(parts[messages.IMAGE_TOPIC], parts[messages.READOUT_TOPIC])
+                except ValueError as error:
+                    raise SessionError(f"{self.path}: bad frame at log time {key[0]}: {error}") from None
+
+    def packets(self) -> Iterator[EventPacket]:
+        """Event packets in recording order."""
+        for _, _, decoded in self._decoded([messages.EVENTS_TOPIC]):
+            yield messages.packet_from_message(decoded)
+
+    def truth_images(self) -> Iterator[tuple[int, np.ndarray]]:
+        """Simulated sessions: (RS-clock time in ns, float32 GS image in [0, 1])."""
+        for _, _, decoded in self._decoded([messages.TRUTH_IMAGE_TOPIC]):
+            image = messages.image_from_message(decoded).astype(np.float32) / 65535.0
+            yield messages.stamp_ns(decoded.header.stamp), image
+
+
+def _json_or_text(value: str):
+    try:
+        return json.loads(value)
+    except (json.JSONDecodeError, TypeError):
+        return value
