@@ -10,7 +10,7 @@ import numpy as np
 
 from drivers.sim import SimConfig, SimEventSource, SimFrameSource, SimRig
 from rig.recorder import RecordingResult, record
-from rig.session_writer import SessionWriter
+from rig.session_writer import DEFAULT_CHUNK_BYTES, SessionWriter
 
 __all__ = ["device_metadata", "simulate_session"]
 
@@ -39,12 +39,13 @@ def truth_images(rig: SimRig, duration_s: float, per_frame: int) -> Iterator[tup
 
 
 def simulate_session(out: str | os.PathLike, config: SimConfig, duration_s: float, *, compression: str = "zstd",
-                     truth_per_frame: int = 1, stop: threading.Event | None = None,
+                     chunk_bytes: int = DEFAULT_CHUNK_BYTES, truth_per_frame: int = 1,
+                     stop: threading.Event | None = None,
                      progress: Callable[[str], None] | None = None) -> RecordingResult:
     """Simulate `duration_s` of the rig into a session file at `out`."""
     rig = SimRig(config)
     frames, events = SimFrameSource(rig, duration_s), SimEventSource(rig, duration_s)
-    writer = SessionWriter(out, compression=compression)
+    writer = SessionWriter(out, compression=compression, chunk_bytes=chunk_bytes)
     writer.add_metadata("rig", {"kind": "simulated", "config": config.to_dict()})
     writer.add_metadata("devices", device_metadata(frames, events))
     writer.add_metadata("truth", {"note": "ground truth of a simulated rig", **rig.truth(),
