@@ -24,6 +24,8 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[dev,bench]'
 	$(PY) benchmarks/bench_decode.py
+	$(PY) benchmarks/bench_sim.py
+	$(PY) benchmarks/bench_record.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
