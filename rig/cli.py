@@ -34,11 +34,12 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    from rig.commands import info, record, recover
+    from rig.commands import info, record, recover, view
 
     info.add_parser(sub)
     record.add_parsers(sub)
     recover.add_parser(sub)
+    view.add_parser(sub)
 
     demo = sub.add_parser("demo", help="the whole rig simulated, from recording to corrected video")
     demo.add_argument("--out", default="demo", help="output directory")

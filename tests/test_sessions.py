@@ -245,3 +245,23 @@ def test_live_camera_faster_than_the_disk_drops_are_counted(tmp_path):
     assert result.frames.dropped > 0 and result.frames.items + result.frames.dropped == 400
     with SessionReader(tmp_path / "slow.mcap") as s:
         assert s.metadata()["recording"]["frames"]["dropped"] == result.frames.dropped
+
+
+def test_view_writes_a_rerun_recording(session, tmp_path):
+    import rerun.chunk as rch
+
+    from rig.viewer import session_to_rerun
+
+    rrd = tmp_path / "session.rrd"
+    assert session_to_rerun(session, rrd, window_us=2000) > 0
+    rows: dict[str, int] = {}
+    timelines: dict[str, set] = {}
+    for chunk in rch.RrdReader(str(rrd)).stream().to_chunks():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+        timelines.setdefault(chunk.entity_path, set()).update(chunk.timeline_names)
+    with SessionReader(session) as s:
+        counts = s.topic_counts()
+    assert rows["/rs/image"] == counts["/rs/image"] and rows["/truth/gs_image"] == counts["/truth/gs_image"]
+    assert rows["/events/frame"] > 50 and rows["/triggers/channel_0"] == 2 * counts["/rs/image"]
+    assert "rs_time" in timelines["/rs/image"] and "event_time" not in timelines["/rs/image"]
+    assert {"event_time", "host_time"} <= timelines["/events/frame"] and "rs_time" not in timelines["/events/frame"]

@@ -1,0 +1,84 @@
+"""A session as a rerun recording: RS frames, event frames, trigger edges and truth on time lines.
+
+Every item is placed on the `host_time` timeline (the one clock all topics share) and on its own
+sensor clock: `rs_time` for frames and truth (RS camera clock), `event_time` for events and
+triggers (event camera clock). Event frames accumulate `window_us` of events: ON red, OFF blue.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from drivers.interface import decode_packets
+from rig.session_reader import SessionReader
+
+__all__ = ["session_to_rerun"]
+
+
+def _event_image(cd: np.ndarray, width: int, height: int) -> np.ndarray:
+    img = np.zeros((height, width, 3), np.uint8)
+    on = cd["p"] == 1
+    img[cd["y"][on], cd["x"][on], 0] = 255
+    img[cd["y"][~on], cd["x"][~on], 2] = 255
+    return img
+
+
+def _to_u8(image: np.ndarray, bit_depth: int) -> np.ndarray:
+    return image if image.dtype == np.uint8 else (image >> max(bit_depth - 8, 0)).astype(np.uint8)
+
+
+def session_to_rerun(session_path: str | os.PathLike, rrd_path: str | os.PathLike | None = None, *,
+                     window_us: int = 5000, spawn: bool = False) -> int:
+    """Log a session to rerun: to an .rrd file, or to a spawned viewer. Returns the number of items logged."""
+    import rerun as rr
+
+    session_path = Path(session_path)
+    rec = rr.RecordingStream("hybrid_rig", recording_id=session_path.stem)
+    if rrd_path is not None:
+        rec.save(str(rrd_path))
+    elif spawn:
+        rec.spawn()
+    logged = 0
+
+    def at(host_ns: int, clock: str, sensor_ns: int) -> None:
+        rec.reset_time()  # each item carries only its own clocks
+        rec.set_time("host_time", timestamp=np.datetime64(int(host_ns), "ns"))
+        rec.set_time(clock, timestamp=np.datetime64(int(sensor_ns), "ns"))
+
+    with SessionReader(session_path) as session:
+        for frame in session.frames():
+            at(frame.host_time_ns, "rs_time", frame.exposure_start_ns)
+            rec.log("rs/image", rr.Image(_to_u8(frame.image, frame.bit_depth)))  # Bayer shown as its mosaic
+            logged += 1
+        for t_ns, image in session.truth_images():
+            rec.reset_time()
+            rec.set_time("rs_time", timestamp=np.datetime64(int(t_ns), "ns"))
+            rec.log("truth/gs_image", rr.Image((np.clip(image, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)))
+            logged += 1
+        pending, window_end, last_host = [], None, 0
+        for d in decode_packets(session.packets()):
+            last_host = d.packet.host_time_ns
+            for tr in d.triggers:
+                at(d.packet.host_time_ns, "event_time", int(tr["t"]) * 1000)
+                rec.log(f"triggers/channel_{int(tr['id'])}", rr.Scalars([float(tr["p"])]))
+                logged += 1
+            cd = d.cd
+            while len(cd):
+                if window_end is None:
+                    window_end = int(cd["t"][0]) + window_us
+                cut = int(np.searchsorted(cd["t"], window_end))
+                pending.append(cd[:cut])
+                cd = cd[cut:]
+                if len(cd):
+                    events = np.concatenate(pending)
+                    at(last_host, "event_time", window_end * 1000)
+                    rec.log("events/frame", rr.Image(_event_image(events, d.packet.width, d.packet.height)))
+                    rec.log("events/rate", rr.Scalars([len(events) / window_us]))  # Mev/s
+                    logged += 1
+                    pending, window_end = [], window_end + window_us
+    rec.flush()
+    rec.disconnect()
+    return logged
