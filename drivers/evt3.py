@@ -54,6 +54,50 @@ def _emit_mask(cd_out, n_cd, mask, x_base, packed, t, row_ok, width):
     return n_cd, dropped
 
 
+@nb.njit(cache=True, nogil=True, inline="never")
+def _common_run(words, i, limit, cd_out, n_cd, y, low, hi_part, width, height):
+    """Decode ADDR_X, ADDR_Y and TIME_LOW words from i until another kind (or `limit`).
+
+    These make up most of a real stream in no predictable order, so this loop has no
+    data-dependent branch: every word writes a candidate event that only counts when it is a
+    valid ADDR_X, and state updates are selected with bit masks. It is its own small function so
+    that its variables stay in registers, and indexes are unsigned to skip wraparound checks.
+    Returns (next index, events written, ADDR_X words seen on a known row, row, TIME_LOW).
+    """
+    # Before a stream's first row address, X words carry no event and count for nothing.
+    while i < limit and y < 0:
+        w = np.int64(words[np.uintp(i)])
+        kind = w >> 12
+        if ((1 << kind) & _COMMON_KINDS) == 0:
+            return i, n_cd, 0, y, low
+        i += 1
+        if kind == ADDR_Y:
+            y = w & 0x7FF
+        elif kind == TIME_LOW:
+            low = w & 0xFFF
+    # From here on the row is known, so every ADDR_X word is either written or dropped.
+    x_seen = 0
+    hu = np.uint64(height)
+    while i < limit:
+        w = np.int64(words[np.uintp(i)])
+        kind = w >> 12
+        if ((1 << kind) & _COMMON_KINDS) == 0:
+            break
+        i += 1
+        v11 = w & 0x7FF
+        slot = np.uintp(2 * n_cd)
+        cd_out[slot] = np.uint64(v11 | (y << 16) | ((w & 0x800) << 21))
+        cd_out[slot + np.uintp(1)] = np.uint64(hi_part | low)
+        is_x = np.int64(kind == ADDR_X)
+        n_cd += is_x & np.int64(np.uint64(y) < hu) & np.int64(v11 < width)
+        x_seen += is_x
+        m_y = -np.int64(kind == ADDR_Y)
+        y = (y & ~m_y) | (v11 & m_y)
+        m_low = -np.int64(kind == TIME_LOW)
+        low = (low & ~m_low) | (w & 0xFFF & m_low)
+    return i, n_cd, x_seen, y, low
+
+
 @nb.njit(cache=True, nogil=True)
 def decode_evt3_words(words, start, state, cd_out, tr_out, width, height):
     """Decode `words[start:]` until an output buffer is nearly full.
@@ -85,8 +129,6 @@ def decode_evt3_words(words, start, state, cd_out, tr_out, width, height):
         low = 0
         i += 1
     hi_part = (loops << 24) | (high << 12)
-    y_known = np.int64(y >= 0)
-    row_ok = np.int64(y >= 0 and y < height)
     n_cd = 0
     n_tr = 0
     dropped = 0
@@ -97,26 +139,8 @@ def decode_evt3_words(words, start, state, cd_out, tr_out, width, height):
         # selected with bit masks. Any other kind leaves for the branches below.
         # Each of these words adds at most one event, so the buffer check folds into the bound.
         limit = min(n, i + cap_cd + 1 - n_cd)
-        x_seen = 0  # ADDR_X words on a known row; those not written were outside the geometry
         written = n_cd
-        while i < limit:
-            w = np.int64(words[i])
-            kind = w >> 12
-            if ((1 << kind) & _COMMON_KINDS) == 0:
-                break
-            i += 1
-            v11 = w & 0x7FF
-            cd_out[2 * n_cd] = np.uint64(v11 | (y << 16) | ((w & 0x800) << 21))
-            cd_out[2 * n_cd + 1] = np.uint64(hi_part | low)
-            is_x = np.int64(kind == ADDR_X)
-            n_cd += is_x & row_ok & np.int64(v11 < width)
-            x_seen += is_x & y_known
-            m_y = -np.int64(kind == ADDR_Y)
-            y = (y & ~m_y) | (v11 & m_y)
-            y_known = np.int64(y >= 0)
-            row_ok = np.int64(np.uint64(y) < np.uint64(height))
-            m_low = -np.int64(kind == TIME_LOW)
-            low = (low & ~m_low) | (w & 0xFFF & m_low)
+        i, n_cd, x_seen, y, low = _common_run(words, i, limit, cd_out, n_cd, y, low, hi_part, width, height)
         dropped += x_seen - (n_cd - written)
         if i >= limit:
             continue  # stopped by the bound, not by a rarer word: check the buffer and go on
@@ -162,8 +186,6 @@ def decode_evt3_words(words, start, state, cd_out, tr_out, width, height):
             n_tr += 1
         elif kind == ADDR_Y_EM:
             y = -1  # exposure-measurement rows (ATIS) are not CD events
-            y_known = 0
-            row_ok = 0
         # OTHERS (0xE) and CONTINUED (0x7, 0xF) carry monitoring data we do not use.
     state[_LOOPS] = loops
     state[_HIGH] = high
