@@ -173,7 +173,8 @@ def test_sigkill_mid_recording_then_recover(tmp_path):
         counts = s.topic_counts()
         frames = list(s.frames())
         packets = list(s.packets())
-    assert counts["/rs/image"] == len(frames) > 0 and len(packets) > 0
+    # A frame's image and readout messages may straddle the cut: such a half frame is not returned.
+    assert 0 <= counts["/rs/image"] - len(frames) <= 1 and len(frames) > 0 and len(packets) > 0
     assert [p.seq for p in packets] == list(range(len(packets)))  # nothing missing before the cut
     # At most one chunk (4 MiB before compression) was lost.
     assert size - fixed.stat().st_size < 4.5 * (1 << 20)
