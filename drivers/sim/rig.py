@@ -37,7 +37,7 @@ class SceneConfig:
     speed: float = 400.0
     color: bool = False
     blink_hz: float = 4.0
-    led_hz: float = 1500.0
+    led_hz: float = 200.0
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@
 | blade | a fast rotating fan in front of a still background | strong non-rigid RS distortion |
 | static | nothing | zero-event check |
 | charuco | a blinking ChArUco board on a monitor, in several poses | homography calibration |
-| led | a diffuse blinking LED lighting the whole view | line-time calibration |
+| led | a vertical stripe of wall lit by a blinking LED | line-time calibration |
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def _disc_sprite(texture: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarr
 
 
 def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float = 600.0, texture: str = "dead_leaves",
-               color: bool = False, blink_hz: float = 4.0, led_hz: float = 1500.0,
+               color: bool = False, blink_hz: float = 4.0, led_hz: float = 200.0,
                board: dict | None = None) -> Scene:
     """Build a named scene for an RS image of `size` = (width, height).
 
@@ -117,9 +117,15 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
                                alpha=np.ones_like(board_img), modulation=Blink(hz=blink_hz, low=0.03))
         layers = (TextureLayer(dark, SmoothMotion(base=placement(dark.shape, size, scale=max(w, h)))), monitor)
         params.update(blink_hz=blink_hz, board=board or {}, poses=[p.tolist() for p in poses], hold_s=1.0)
-    else:  # led: a white wall lit by an LED square wave
-        wall = np.full((8, 8), 0.7, np.float32)
-        layers = (TextureLayer(wall, SmoothMotion(base=placement(wall.shape, size, scale=max(w, h))),
-                               modulation=Blink(hz=led_hz, low=0.08, high=1.0)),)
+    else:  # led: a wall with a vertical stripe lit by an LED square wave (the rest stays still)
+        wall = np.full((8, 8), 0.3, np.float32)
+        stripe_w = max(8, w // 16)
+        stripe = np.full((h + 8, stripe_w + 8), 0.8, np.float32)
+        alpha = np.zeros_like(stripe)
+        alpha[:, 4:-4] = 1.0
+        alpha = cv2.GaussianBlur(alpha, (0, 0), 1.0)
+        layers = (TextureLayer(wall, SmoothMotion(base=placement(wall.shape, size, scale=max(w, h)))),
+                  TextureLayer(stripe, SmoothMotion(base=placement(stripe.shape, size)), alpha=alpha,
+                               modulation=Blink(hz=led_hz, low=0.45, high=1.0)))
         params["led_hz"] = led_hz
     return Scene(size=size, layers=layers, name=name, params=params)

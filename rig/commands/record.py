@@ -21,7 +21,7 @@ SCENE_HELP = """scenes:
   blade      fast rotating fan in front of a still background (non-rigid RS distortion)
   static     nothing moves (zero-event check)
   charuco    blinking ChArUco board on a monitor, six poses of 1 s (homography calibration)
-  led        diffuse LED square wave lighting the view (line-time calibration)
+  led        a stripe of wall lit by a blinking LED (line-time calibration)
 textures: dead_leaves (procedural), checker, and the photographs bundled with scikit-image:
   astronaut brick camera chelsea coffee coins grass gravel hubble moon page retina rocket text motorcycle
 

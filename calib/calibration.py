@@ -1,0 +1,176 @@
+"""The rig calibration file and the `Calibration` object that applies it.
+
+One versioned JSON file. Fixed keys other programs rely on:
+
+* `version` (integer), `rs_size` and `event_size` ([width, height]);
+* `homography_event_to_rs`: 3x3 row-major, event pixel (x, y, 1) -> RS pixel, mirror flip included;
+* `clock`: `scale` and `offset_us` with t_rs = scale * t_event + offset_us (microseconds);
+* `line_time_us`.
+
+More keys are kept: `exposure_us`, `row0_offset_us`, `residuals`, `source_session`, ...
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from drivers.events import EVENT_DTYPE
+from rig.errors import CalibrationError
+
+__all__ = ["CALIBRATION_VERSION", "Calibration", "load", "save"]
+
+CALIBRATION_VERSION = 1
+
+
+@dataclass
+class Calibration:
+    """A rig calibration. Parts not calibrated yet are None."""
+
+    rs_size: tuple[int, int]
+    event_size: tuple[int, int]
+    homography_event_to_rs: np.ndarray | None = None
+    clock_scale: float | None = None
+    clock_offset_us: float | None = None
+    line_time_us: float | None = None
+    extra: dict = field(default_factory=dict)
+
+    # --- applying it ----------------------------------------------------------------------------
+    def event_time_to_rs_us(self, t_event_us: np.ndarray | float) -> np.ndarray:
+        """Event-clock microseconds -> RS-clock microseconds."""
+        self._need("clock", self.clock_scale is not None)
+        return self.clock_scale * np.asarray(t_event_us, np.float64) + self.clock_offset_us
+
+    def rs_time_to_event_us(self, t_rs_us: np.ndarray | float) -> np.ndarray:
+        self._need("clock", self.clock_scale is not None)
+        return (np.asarray(t_rs_us, np.float64) - self.clock_offset_us) / self.clock_scale
+
+    def event_xy_to_rs(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Event pixel coordinates -> RS pixel coordinates (float)."""
+        self._need("homography", self.homography_event_to_rs is not None)
+        h = self.homography_event_to_rs
+        x = np.asarray(x, np.float64)
+        y = np.asarray(y, np.float64)
+        den = h[2, 0] * x + h[2, 1] * y + h[2, 2]
+        return (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / den, (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / den
+
+    def map_events(self, cd: np.ndarray) -> np.ndarray:
+        """CD events in RS pixels (rounded) and on the RS clock (us); events outside the RS view are dropped."""
+        rx, ry = self.event_xy_to_rs(cd["x"], cd["y"])
+        xi, yi = np.rint(rx), np.rint(ry)
+        inside = (xi >= 0) & (xi < self.rs_size[0]) & (yi >= 0) & (yi < self.rs_size[1])
+        out = np.empty(int(inside.sum()), EVENT_DTYPE)
+        out["x"], out["y"] = xi[inside], yi[inside]
+        out["p"] = cd["p"][inside]
+        out["t"] = np.rint(self.event_time_to_rs_us(cd["t"][inside])).astype(np.int64)
+        return out
+
+    def _need(self, part: str, ok: bool) -> None:
+        if not ok:
+            raise CalibrationError(f"the calibration has no {part} yet: run `rig calibrate {part}` first")
+
+    # --- file -----------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        out = {"version": CALIBRATION_VERSION, "rs_size": list(self.rs_size), "event_size": list(self.event_size)}
+        if self.homography_event_to_rs is not None:
+            out["homography_event_to_rs"] = np.asarray(self.homography_event_to_rs).tolist()
+        if self.clock_scale is not None:
+            out["clock"] = {"scale": self.clock_scale, "offset_us": self.clock_offset_us}
+        if self.line_time_us is not None:
+            out["line_time_us"] = self.line_time_us
+        out.update(self.extra)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict, source: object = "calibration") -> Calibration:
+        def fail(problem: str) -> CalibrationError:
+            return CalibrationError(f"{source}: {problem}")
+
+        if not isinstance(data, dict):
+            raise fail("not a JSON object")
+        version = data.get("version")
+        if not isinstance(version, int) or isinstance(version, bool):
+            raise fail("missing integer 'version'")
+        if version > CALIBRATION_VERSION:
+            raise fail(f"version {version} is newer than this software understands ({CALIBRATION_VERSION}); "
+                       "upgrade hybrid-rig")
+        sizes = {}
+        for key in ("rs_size", "event_size"):
+            value = data.get(key)
+            if (not isinstance(value, list) or len(value) != 2
+                    or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)):
+                raise fail(f"'{key}' must be [width, height] in pixels")
+            sizes[key] = (value[0], value[1])
+        homography = data.get("homography_event_to_rs")
+        if homography is not None:
+            try:
+                homography = np.array(homography, np.float64)
+            except (TypeError, ValueError):
+                raise fail("'homography_event_to_rs' must be a 3x3 array of numbers") from None
+            if homography.shape != (3, 3) or not np.isfinite(homography).all():
+                raise fail("'homography_event_to_rs' must be a 3x3 array of finite numbers")
+            if abs(np.linalg.det(homography)) < 1e-12:
+                raise fail("'homography_event_to_rs' is singular")
+        clock = data.get("clock")
+        scale = offset = None
+        if clock is not None:
+            if not isinstance(clock, dict) or not all(isinstance(clock.get(k), int | float) for k in
+                                                      ("scale", "offset_us")):
+                raise fail("'clock' must have numbers 'scale' and 'offset_us'")
+            scale, offset = float(clock["scale"]), float(clock["offset_us"])
+            if not (math.isfinite(scale) and math.isfinite(offset)) or not 0.99 < scale < 1.01:
+                raise fail(f"clock scale {scale} is not within 1 +- 1% (event and RS clocks both count us)")
+        line = data.get("line_time_us")
+        if line is not None and (not isinstance(line, int | float) or not 0 < line < 1e5):
+            raise fail("'line_time_us' must be a positive number of microseconds")
+        fixed = {"version", "rs_size", "event_size", "homography_event_to_rs", "clock", "line_time_us"}
+        return cls(rs_size=sizes["rs_size"], event_size=sizes["event_size"], homography_event_to_rs=homography,
+                   clock_scale=scale, clock_offset_us=offset, line_time_us=None if line is None else float(line),
+                   extra={k: v for k, v in data.items() if k not in fixed})
+
+
+def load(path: str | os.PathLike) -> Calibration:
+    """Read and validate a calibration file.
+
+    Raises:
+        CalibrationError: missing file, not JSON, or invalid content (one line, naming the file).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise CalibrationError(f"{path}: no such calibration file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise CalibrationError(f"{path}: cannot read: {error}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise CalibrationError(f"{path}: not valid JSON ({error.msg} at line {error.lineno})") from None
+    return Calibration.from_dict(data, path)
+
+
+def save(calibration: Calibration, path: str | os.PathLike) -> Path:
+    """Write atomically (beside, then renamed), so a crash never leaves half a calibration."""
+    path = Path(path)
+    text = json.dumps(calibration.to_dict(), indent=2, default=_jsonable)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else ".")
+    with os.fdopen(fd, "w") as f:
+        f.write(text + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if hasattr(value, "__dataclass_fields__"):
+        return asdict(value)
+    raise TypeError(f"cannot store {type(value).__name__} in a calibration file")

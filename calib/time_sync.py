@@ -1,0 +1,184 @@
+"""Time sync: the event clock against the RS clock, t_rs = scale * t_event + offset (microseconds).
+
+With triggers: the RS camera's ExposureActive drives the event camera's Trigger In, so each frame's
+exposure start appears as a rising EXT_TRIGGER edge on the event clock. Frames and edges are paired
+by time, never by index (either side may have lost some): every pairing of one of the first edges
+with one of the first frames proposes an offset, the offset that puts the most edges next to a
+frame wins, and a least-squares line through the paired times, refined with outlier rejection,
+gives offset and drift.
+
+Without triggers: a content-based estimate. Intensity change between consecutive frames, per row
+band, is compared with event activity at each band's own readout time over a range of offsets; the
+offset with the highest correlation wins (drift is taken as zero).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from rig.errors import CalibrationError
+
+__all__ = ["SyncResult", "sync_from_content", "sync_from_triggers"]
+
+
+@dataclass
+class SyncResult:
+    """t_rs_us = scale * t_event_us + offset_us."""
+
+    scale: float
+    offset_us: float
+    method: str
+    pairs: int = 0
+    residual_rms_us: float = 0.0
+    unpaired_frames: list[int] = field(default_factory=list)
+    unpaired_triggers: int = 0
+    exposure_active_us: float | None = None
+    residuals_us: list[float] = field(default_factory=list)
+
+    @property
+    def drift_ppm(self) -> float:
+        return (1.0 / self.scale - 1.0) * 1e6
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out.pop("residuals_us")
+        return out
+
+
+def _pair(frame_us: np.ndarray, edge_us: np.ndarray, tolerance: float, scale: float, offset: float):
+    """For each edge, the index of the frame start within `tolerance` after mapping (or -1)."""
+    mapped = scale * edge_us + offset
+    idx = np.clip(np.searchsorted(frame_us, mapped), 1, len(frame_us) - 1)
+    prev, nxt = frame_us[idx - 1], frame_us[idx]
+    best = np.where(np.abs(mapped - prev) <= np.abs(mapped - nxt), idx - 1, idx)
+    close = np.abs(mapped - frame_us[best]) <= tolerance
+    return np.where(close, best, -1)
+
+
+def sync_from_triggers(frame_start_ns: np.ndarray, frame_ids: np.ndarray, triggers: np.ndarray, *,
+                       channel: int | None = None) -> SyncResult:
+    """Fit the clock model from frame exposure starts (RS clock, ns) and trigger events (event clock).
+
+    Raises:
+        CalibrationError: too few frames or edges, or no consistent pairing.
+    """
+    frames = np.asarray(frame_start_ns, np.float64) / 1e3
+    order = np.argsort(frames)
+    frames, frame_ids = frames[order], np.asarray(frame_ids)[order]
+    if channel is not None:
+        triggers = triggers[triggers["id"] == channel]
+    rising = np.sort(triggers["t"][triggers["p"] == 1].astype(np.float64))
+    falling = np.sort(triggers["t"][triggers["p"] == 0].astype(np.float64))
+    if len(frames) < 3 or len(rising) < 3:
+        raise CalibrationError(f"time sync needs at least 3 frames and 3 rising trigger edges "
+                               f"(got {len(frames)} frames, {len(rising)} edges): is ExposureActive wired "
+                               "to Trigger In, and Trigger In enabled?")
+    period = float(np.median(np.diff(frames)))
+    tolerance = period / 4
+    # Offset hypotheses from the first edges against the first frames; drift is tiny at this stage.
+    candidates = (frames[:30, None] - rising[None, :30]).ravel()
+    scores = [int((_pair(frames, rising, tolerance, 1.0, c) >= 0).sum()) for c in candidates]
+    best = float(candidates[int(np.argmax(scores))])
+    scale, offset = 1.0, best
+    for tol in (tolerance, 200.0, 50.0):
+        match = _pair(frames, rising, tol, scale, offset)
+        ok = match >= 0
+        # One edge per frame: keep the closest when two edges claim the same frame.
+        _, first = np.unique(match[ok], return_index=True)
+        edges, starts = rising[ok][first], frames[match[ok][first]]
+        if len(edges) < 3:
+            raise CalibrationError("trigger edges do not line up with frame starts: is the trigger channel "
+                                   "right, and are both streams from the same capture?")
+        a, b = np.polyfit(edges - edges[0], starts, 1)
+        scale, offset = float(a), float(b - a * edges[0])
+        residual = starts - (scale * edges + offset)
+        keep = np.abs(residual - np.median(residual)) <= max(5 * 1.4826 * np.median(np.abs(residual)), 3.0)
+        if keep.sum() >= 3 and not keep.all():
+            a, b = np.polyfit(edges[keep] - edges[0], starts[keep], 1)
+            scale, offset = float(a), float(b - a * edges[0])
+    match = _pair(frames, rising, 50.0, scale, offset)
+    paired = np.zeros(len(frames), bool)
+    paired[match[match >= 0]] = True
+    residual = frames[match[match >= 0]] - (scale * rising[match >= 0] + offset)
+    high = None
+    if len(falling):
+        nxt = np.searchsorted(falling, rising)
+        valid = nxt < len(falling)
+        widths = falling[nxt[valid]] - rising[valid]
+        widths = widths[widths < 0.9 * period]
+        high = float(np.median(widths) * scale) if len(widths) else None
+    return SyncResult(scale=scale, offset_us=offset, method="triggers", pairs=int((match >= 0).sum()),
+                      residual_rms_us=float(np.sqrt(np.mean(residual**2))) if len(residual) else 0.0,
+                      unpaired_frames=[int(i) for i in frame_ids[~paired]],
+                      unpaired_triggers=int((match < 0).sum()), exposure_active_us=high,
+                      residuals_us=residual.tolist())
+
+
+def sync_from_content(frames: list, event_times_us: np.ndarray, event_rows: np.ndarray, *, event_height: int,
+                      search_us: float = 2e6, bands: int = 8) -> SyncResult:
+    """Offset from frame-to-frame change against event activity, per row band (no triggers needed).
+
+    Each pair of consecutive frames gives, for each band of rows, the mean absolute change over
+    the time between the band's two exposures (each band has its own readout time). The same band
+    of the event sensor (rows in the same proportion; both vertical orders are tried, as the beam
+    splitter may flip vertically) should be as active over the same interval. The offset that
+    correlates best wins; drift is taken as zero.
+
+    Args:
+        frames: consecutive RSFrames of one capture.
+        event_times_us, event_rows: times (event clock, sorted) and rows of the CD events.
+        event_height: event sensor height in pixels.
+        search_us: half-width of the searched offsets around the alignment of the two starts.
+    """
+    if len(frames) < 4 or len(event_times_us) < 1000:
+        raise CalibrationError("content-based sync needs at least 4 frames and some motion in view")
+    h = frames[0].height
+    edges = np.linspace(0, h, bands + 1).astype(int)
+    lo_t, hi_t, change, band_of = [], [], [], []
+    for f0, f1 in zip(frames[:-1], frames[1:], strict=True):
+        d = np.abs(f1.image.astype(np.float32) - f0.image.astype(np.float32))
+        d = d.mean(axis=tuple(range(1, d.ndim)))
+        mid0 = f0.row_start_ns() / 1e3 + f0.exposure_ns / 2e3
+        mid1 = f1.row_start_ns() / 1e3 + f1.exposure_ns / 2e3
+        for b, (b0, b1) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+            lo_t.append(float(mid0[b0:b1].mean()))
+            hi_t.append(float(mid1[b0:b1].mean()))
+            change.append(float(d[b0:b1].mean()))
+            band_of.append(b)
+    lo_t, hi_t, band_of = np.array(lo_t), np.array(hi_t), np.array(band_of)
+    change = _per_band_z(np.array(change), band_of, bands)
+    order = np.argsort(event_times_us, kind="stable")
+    t_ev = np.asarray(event_times_us, np.float64)[order]
+    ev_band = np.minimum((np.asarray(event_rows)[order].astype(np.int64) * bands) // event_height, bands - 1)
+    per_band = [t_ev[ev_band == b] for b in range(bands)]
+    coarse = lo_t[0] - t_ev[0]
+
+    def score(offset: float, flipped: bool) -> float:
+        counts = np.empty(len(lo_t))
+        for b in range(bands):
+            sel = band_of == b
+            times = per_band[bands - 1 - b if flipped else b]
+            counts[sel] = (np.searchsorted(times, hi_t[sel] - offset) - np.searchsorted(times, lo_t[sel] - offset))
+        # Per band, so texture (how many events a band makes) does not count, only when it is busy.
+        return float(np.mean(change * _per_band_z(counts, band_of, bands)))
+
+    period = float(np.median(hi_t - lo_t))
+    grid = coarse + np.arange(-search_us, search_us + 1, period / 8)
+    results = [(score(o, flip), o, flip) for flip in (False, True) for o in grid]
+    best_score, best, flipped = max(results)
+    for step in (period / 32, period / 128, period / 512, period / 2048):
+        fine = best + np.arange(-8, 9) * step
+        best_score, best = max((score(o, flipped), o) for o in fine)
+    return SyncResult(scale=1.0, offset_us=float(best), method="content", pairs=len(lo_t),
+                      residual_rms_us=0.0)
+
+
+def _per_band_z(values: np.ndarray, band_of: np.ndarray, bands: int) -> np.ndarray:
+    out = np.zeros_like(values, np.float64)
+    for b in range(bands):
+        sel = band_of == b
+        v = values[sel]
+        out[sel] = (v - v.mean()) / v.std() if v.std() > 0 else 0.0
+    return out
