@@ -95,7 +95,7 @@ def line_time_from_led(frames: list, edge_times_rs_us: np.ndarray, edge_polarity
     if len(edge_times_rs_us) < 4:
         raise CalibrationError("too few LED edges in the event stream to measure the line time")
     period = float(np.median(np.diff(edge_times_rs_us[edge_polarity == 1])))
-    rows_t, rows_r, frame_idx = [], [], []
+    rows_t, frame_idx = [], []
     guesses = []
     # The LED may light only part of the view: use the columns that change most between frames.
     stack = np.stack([f.image.astype(np.float32) if f.image.ndim == 2 else f.image.astype(np.float32).mean(-1)
