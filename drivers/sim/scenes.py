@@ -100,7 +100,6 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
     elif name == "charuco":
         board_img = charuco_board_image(**(board or {}), size=(600, 900))
         fit = 0.8 * h / board_img.shape[0]  # board height is 80% of the frame at scale 1
-        board_img = cv2.GaussianBlur(0.05 + 0.85 * board_img, (0, 0), _OPTICAL_BLUR_SIGMA)
         poses = []
         for _ in range(6):
             tilt = np.array([[1, 0, 0], [0, 1, 0], [rng.uniform(-4e-4, 4e-4), rng.uniform(-4e-4, 4e-4), 1]])
@@ -112,10 +111,16 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
             to_origin = np.array([[1, 0, -(board_img.shape[1] - 1) / 2], [0, 1, -(board_img.shape[0] - 1) / 2],
                                   [0, 0, 1]])
             poses.append(shift @ rot @ tilt @ to_origin)
-        dark = np.full((8, 8), 0.02, np.float32)
-        monitor = TextureLayer(board_img, PoseSequence(tuple(poses), hold_s=1.0),
-                               alpha=np.ones_like(board_img), modulation=Blink(hz=blink_hz, low=0.03))
-        layers = (TextureLayer(dark, SmoothMotion(base=placement(dark.shape, size, scale=max(w, h)))), monitor)
+        # A monitor: its black never changes; the board's white areas alternate with that black.
+        black, white = 0.05, 0.9
+        whites = cv2.GaussianBlur(board_img, (0, 0), _OPTICAL_BLUR_SIGMA)
+        motion = PoseSequence(tuple(poses), hold_s=1.0)
+        screen = np.full(board_img.shape, black, np.float32)
+        wall = np.full((8, 8), 0.02, np.float32)
+        layers = (TextureLayer(wall, SmoothMotion(base=placement(wall.shape, size, scale=max(w, h)))),
+                  TextureLayer(screen, motion, alpha=np.ones_like(screen)),
+                  TextureLayer(np.full(board_img.shape, white, np.float32), motion, alpha=whites,
+                               modulation=Blink(hz=blink_hz, low=black / white)))
         params.update(blink_hz=blink_hz, board=board or {}, poses=[p.tolist() for p in poses], hold_s=1.0)
     else:  # led: a wall with a vertical stripe lit by an LED square wave (the rest stays still)
         wall = np.full((8, 8), 0.3, np.float32)
