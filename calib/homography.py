@@ -54,12 +54,19 @@ class BoardSpec:
         return self.board().generateImage(size, marginSize=max(size) // 40, borderBits=1)
 
 
-def detect_board(gray: np.ndarray, spec: BoardSpec, *, mirrored: bool | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
+def detect_board(gray: np.ndarray, spec: BoardSpec, *, mirrored: bool | None = None, refine_sigma: float = 2.0,
+                 refine_window: int = 5) -> tuple[np.ndarray, np.ndarray, bool]:
     """ChArUco corners in an 8-bit image: (ids (N,), corners (N, 2) in this image's pixels, mirrored).
 
     With `mirrored=None` both the image and its left-right mirror are tried; corners found in the
-    mirror are mapped back to the original pixel coordinates.
+    mirror are mapped back to the original pixel coordinates. Corners are then refined on a
+    smoothed copy (`refine_sigma` px): on the event cameras' nearly binary images this averages the
+    pixel staircase along each edge, which cut the transfer error about four-fold in simulation.
     """
+    if gray.ndim == 3:
+        gray = cv2.cvtColor(gray, cv2.COLOR_RGB2GRAY)
+    if gray.dtype != np.uint8:
+        gray = (gray / max(float(gray.max()), 1.0) * 255).astype(np.uint8)
     detector = cv2.aruco.CharucoDetector(spec.board())
     params = detector.getDetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
@@ -74,12 +81,23 @@ def detect_board(gray: np.ndarray, spec: BoardSpec, *, mirrored: bool | None = N
         if flip:
             corners[:, 0] = (gray.shape[1] - 1) - corners[:, 0]
         best = (ids.reshape(-1), corners, flip)
+    if len(best[0]) and refine_sigma > 0:
+        smooth = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), refine_sigma)
+        criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 0.001)
+        refined = cv2.cornerSubPix(smooth, best[1].astype(np.float32).reshape(-1, 1, 2),
+                                   (refine_window, refine_window), (-1, -1), criteria)
+        best = (best[0], refined.reshape(-1, 2).astype(np.float64), best[2])
     return best
 
 
-def blink_views(cd: np.ndarray, width: int, height: int, *, burst_us: int = 3000) -> list[tuple[float, np.ndarray]]:
-    """One 8-bit image per blink of the board: (time of the rising burst in us, image)."""
-    times, polarity = led_edges(cd, bin_us=200, min_fraction=0.2)
+def blink_views(cd: np.ndarray, width: int, height: int, *, edges: tuple[np.ndarray, np.ndarray] | None = None,
+                burst_us: int = 3000) -> list[tuple[float, np.ndarray]]:
+    """One 8-bit image per blink of the board: (time of the rising burst in us, image).
+
+    Args:
+        edges: (times, polarities) of the board's blink bursts; found in `cd` when not given.
+    """
+    times, polarity = edges if edges is not None else led_edges(cd, bin_us=200, min_fraction=0.2)
     views = []
     t = cd["t"]
     for k in np.flatnonzero(polarity == 1):

@@ -97,7 +97,10 @@ class SessionReader:
     # --- data ---------------------------------------------------------------------------------
     def _decoded(self, topics: list[str]) -> Iterator:
         try:
-            for _, channel, message, decoded in self._reader.iter_decoded_messages(topics=topics):
+            # File order is arrival order. Log-time order could swap two event packets whose host
+            # times jitter, and EVT 3.0 must be decoded in the order the sensor sent it.
+            for _, channel, message, decoded in self._reader.iter_decoded_messages(topics=topics,
+                                                                                  log_time_order=False):
                 yield channel.topic, message, decoded
         except McapError as error:
             raise SessionError(f"{self.path}: corrupt data: {error}") from None

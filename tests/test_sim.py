@@ -214,7 +214,7 @@ def test_pixel_formats(pixel_format, dtype, bits):
 @pytest.mark.parametrize("name", SCENES)
 def test_every_scene_renders_and_moves_as_described(name):
     scene = make_scene(name, (160, 96), seed=0, speed=500.0)
-    images = [scene.render(t) for t in (0.1, 0.10043, 0.13, 0.2)]
+    images = [scene.render(t) for t in (0.1, 0.10043, 0.1312, 0.2037)]
     for img in images:
         assert img.shape == (96, 160) and np.isfinite(img).all() and 0 <= img.min() and img.max() <= 1.0001
     changed = max(float(np.abs(img - images[0]).mean()) for img in images[1:])

@@ -26,6 +26,7 @@ from drivers.sim.scene import Scene
 __all__ = ["EventCameraConfig", "EventSimulator", "beam_splitter_homography"]
 
 _LOG_EPS = 0.01  # log(I + eps): keeps the dark end finite, like a photoreceptor's dark current
+_JUMP_GUARD_S = 1e-9
 
 
 @dataclass(frozen=True)
@@ -194,10 +195,12 @@ class EventSimulator:
         while self._t < t_end:
             target = min(self._t + self._dt, t_end)
             if jumps and jumps[0] <= target:
-                # Step exactly to a jump: sample its left limit, then let the jump happen at once.
+                # Step exactly to a jump: sample just before it, then let it happen at once. The
+                # samples sit 1 ns either side, well clear of floating-point doubt about which side
+                # of the edge the jump time itself falls, and far below the 1 us event resolution.
                 target = jumps.pop(0)
-                parts.append(self._step(self._log_image(np.nextafter(target, -np.inf))[0], target))
-                parts.append(self._step(self._log_image(target)[0], target))
+                parts.append(self._step(self._log_image(target - _JUMP_GUARD_S)[0], target))
+                parts.append(self._step(self._log_image(target + _JUMP_GUARD_S)[0], target))
                 continue
             new, change = self._log_image(target)
             change /= c_min

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Blink", "Constant", "PoseSequence", "SmoothMotion", "placement"]
+__all__ = ["Blink", "Constant", "Gate", "PoseSequence", "SmoothMotion", "placement"]
 
 
 def placement(texture_shape: tuple[int, ...], image_size: tuple[int, int], *, scale: float = 1.0,
@@ -124,3 +124,21 @@ class Constant:
 
     def discontinuities(self, t0: float, t1: float) -> np.ndarray:
         return np.zeros(0)
+
+
+@dataclass(frozen=True)
+class Gate:
+    """Another modulation, but only within [start_s, end_s): the layer is dark outside (scene sequences)."""
+
+    inner: Blink | Constant
+    start_s: float = 0.0
+    end_s: float = float("inf")
+
+    def gains(self, times: np.ndarray) -> np.ndarray:
+        t = np.asarray(times, np.float64)
+        return np.where((t >= self.start_s) & (t < self.end_s), self.inner.gains(t), 0.0)
+
+    def discontinuities(self, t0: float, t1: float) -> np.ndarray:
+        inner = self.inner.discontinuities(max(t0, self.start_s), min(t1, self.end_s))
+        own = np.array([b for b in (self.start_s, self.end_s) if t0 < b <= t1])
+        return np.sort(np.concatenate([inner, own]))

@@ -17,12 +17,12 @@ import cv2
 import numba as nb
 import numpy as np
 
-from drivers.sim.motion import Blink, Constant, PoseSequence, SmoothMotion
+from drivers.sim.motion import Blink, Constant, Gate, PoseSequence, SmoothMotion
 
 __all__ = ["BladeLayer", "Scene", "TextureLayer"]
 
 Motion = SmoothMotion | PoseSequence
-Modulation = Blink | Constant
+Modulation = Blink | Constant | Gate
 # What a layer contributes: colour, alpha (None = opaque) and the (x, y) offset of that patch;
 # None when the layer is entirely outside the view.
 Part = tuple[np.ndarray, np.ndarray | None, tuple[int, int]] | None

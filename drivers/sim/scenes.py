@@ -9,6 +9,7 @@
 | static | nothing | zero-event check |
 | charuco | a blinking ChArUco board on a monitor, in several poses | homography calibration |
 | led | a vertical stripe of wall lit by a blinking LED | line-time calibration |
+| calibration | the charuco board for 6 s, then the LED | `rig calibrate all` in one session |
 """
 
 from __future__ import annotations
@@ -16,13 +17,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from drivers.sim.motion import Blink, PoseSequence, SmoothMotion, placement
+from drivers.sim.motion import Blink, Gate, PoseSequence, SmoothMotion, placement
 from drivers.sim.scene import BladeLayer, Scene, TextureLayer
 from drivers.sim.textures import TEXTURES, charuco_board_image, load_texture
 
 __all__ = ["SCENES", "make_scene"]
 
-SCENES = ("pan", "translate", "objects", "blade", "static", "charuco", "led")
+SCENES = ("pan", "translate", "objects", "blade", "static", "charuco", "led", "calibration")
 _OPTICAL_BLUR_SIGMA = 0.8  # px: real lenses never deliver texel-sharp edges
 
 
@@ -98,39 +99,66 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
                                       blades=3))
         params["rev_per_s"] = speed / (2 * np.pi * radius)
     elif name == "charuco":
-        board_img = charuco_board_image(**(board or {}), size=(600, 900))
-        fit = 0.8 * h / board_img.shape[0]  # board height is 80% of the frame at scale 1
-        poses = []
-        for _ in range(6):
-            tilt = np.array([[1, 0, 0], [0, 1, 0], [rng.uniform(-4e-4, 4e-4), rng.uniform(-4e-4, 4e-4), 1]])
-            angle, scale = rng.uniform(-0.25, 0.25), fit * rng.uniform(0.55, 0.8)
-            c, s = scale * np.cos(angle), scale * np.sin(angle)
-            rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-            shift = np.array([[1, 0, center[0] + rng.uniform(-0.08, 0.08) * w],
-                              [0, 1, center[1] + rng.uniform(-0.08, 0.08) * h], [0, 0, 1]])
-            to_origin = np.array([[1, 0, -(board_img.shape[1] - 1) / 2], [0, 1, -(board_img.shape[0] - 1) / 2],
-                                  [0, 0, 1]])
-            poses.append(shift @ rot @ tilt @ to_origin)
-        # A monitor: its black never changes; the board's white areas alternate with that black.
-        black, white = 0.05, 0.9
-        whites = cv2.GaussianBlur(board_img, (0, 0), _OPTICAL_BLUR_SIGMA)
-        motion = PoseSequence(tuple(poses), hold_s=1.0)
-        screen = np.full(board_img.shape, black, np.float32)
-        wall = np.full((8, 8), 0.02, np.float32)
-        layers = (TextureLayer(wall, SmoothMotion(base=placement(wall.shape, size, scale=max(w, h)))),
-                  TextureLayer(screen, motion, alpha=np.ones_like(screen)),
-                  TextureLayer(np.full(board_img.shape, white, np.float32), motion, alpha=whites,
-                               modulation=Blink(hz=blink_hz, low=black / white)))
-        params.update(blink_hz=blink_hz, board=board or {}, poses=[p.tolist() for p in poses], hold_s=1.0)
-    else:  # led: a wall with a vertical stripe lit by an LED square wave (the rest stays still)
-        wall = np.full((8, 8), 0.3, np.float32)
-        stripe_w = max(8, w // 16)
-        stripe = np.full((h + 8, stripe_w + 8), 0.8, np.float32)
-        alpha = np.zeros_like(stripe)
-        alpha[:, 4:-4] = 1.0
-        alpha = cv2.GaussianBlur(alpha, (0, 0), 1.0)
-        layers = (TextureLayer(wall, SmoothMotion(base=placement(wall.shape, size, scale=max(w, h)))),
-                  TextureLayer(stripe, SmoothMotion(base=placement(stripe.shape, size)), alpha=alpha,
-                               modulation=Blink(hz=led_hz, low=0.45, high=1.0)))
+        layers, poses = _charuco_layers(size, rng, board, Blink(hz=blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE))
+        params.update(blink_hz=blink_hz, board=board or {}, poses=poses, hold_s=1.0)
+    elif name == "led":
+        layers = _led_layers(size, Blink(hz=led_hz, low=0.45, high=1.0), left=0.46)
         params["led_hz"] = led_hz
+    else:  # calibration: the board in six poses for 6 s, then the LED, in one session
+        board_layers, poses = _charuco_layers(size, rng, board, Gate(
+            Blink(hz=blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE), 0.0, CALIBRATION_BOARD_S))
+        led = _led_layers(size, Gate(Blink(hz=led_hz, low=0.45, high=1.0), CALIBRATION_BOARD_S), left=0.02)
+        layers = (*board_layers, led[1])
+        params.update(blink_hz=blink_hz, board=board or {}, poses=poses, hold_s=1.0, led_hz=led_hz,
+                      led_from_s=CALIBRATION_BOARD_S)
     return Scene(size=size, layers=layers, name=name, params=params)
+
+
+_MONITOR_BLACK, _MONITOR_WHITE = 0.05, 0.9
+CALIBRATION_BOARD_S = 6.0  # the calibration scene shows the board this long, then the LED
+
+
+def _charuco_layers(size, rng, board, blink) -> tuple[tuple[TextureLayer, ...], list]:
+    """A monitor in six 1 s poses whose board whites alternate with the monitor's (unchanging) black."""
+    w, h = size
+    center = ((w - 1) / 2, (h - 1) / 2)
+    board_img = charuco_board_image(**(board or {}), size=(600, 900))
+    fit = 0.8 * h / board_img.shape[0]  # board height is 80% of the frame at scale 1
+    poses = []
+    for _ in range(6):
+        tilt = np.array([[1, 0, 0], [0, 1, 0], [rng.uniform(-4e-4, 4e-4), rng.uniform(-4e-4, 4e-4), 1]])
+        angle, scale = rng.uniform(-0.25, 0.25), fit * rng.uniform(0.55, 0.8)
+        c, s = scale * np.cos(angle), scale * np.sin(angle)
+        rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        # Spread the poses over the field, as a person covering the view would (the board stays inside).
+        reach_x = max(0.0, (w - 1.1 * scale * board_img.shape[1]) / 2)
+        reach_y = max(0.0, (h - 1.1 * scale * board_img.shape[0]) / 2)
+        shift = np.array([[1, 0, center[0] + rng.uniform(-1, 1) * reach_x],
+                          [0, 1, center[1] + rng.uniform(-1, 1) * reach_y], [0, 0, 1]])
+        to_origin = np.array([[1, 0, -(board_img.shape[1] - 1) / 2], [0, 1, -(board_img.shape[0] - 1) / 2],
+                              [0, 0, 1]])
+        poses.append(shift @ rot @ tilt @ to_origin)
+    whites = cv2.GaussianBlur(board_img, (0, 0), _OPTICAL_BLUR_SIGMA)
+    motion = PoseSequence(tuple(poses), hold_s=1.0)
+    screen = np.full(board_img.shape, _MONITOR_BLACK, np.float32)
+    wall = np.full((8, 8), 0.02, np.float32)
+    layers = (TextureLayer(wall, SmoothMotion(base=placement(wall.shape, size, scale=max(w, h)))),
+              TextureLayer(screen, motion, alpha=np.ones_like(screen)),
+              TextureLayer(np.full(board_img.shape, _MONITOR_WHITE, np.float32), motion, alpha=whites,
+                           modulation=blink))
+    return layers, [p.tolist() for p in poses]
+
+
+def _led_layers(size, modulation, *, left: float) -> tuple[TextureLayer, TextureLayer]:
+    """A still wall, and a vertical stripe of it (from `left` of the width) lit by a blinking LED."""
+    w, h = size
+    wall = np.full((8, 8), 0.3, np.float32)
+    stripe_w = max(8, w // 16)
+    stripe = np.full((h + 8, stripe_w + 8), 0.8, np.float32)
+    alpha = np.zeros_like(stripe)
+    alpha[:, 4:-4] = 1.0
+    alpha = cv2.GaussianBlur(alpha, (0, 0), 1.0)
+    at = (left * w + stripe_w / 2, (h - 1) / 2)
+    return (TextureLayer(wall, SmoothMotion(base=placement(wall.shape, size, scale=max(w, h)))),
+            TextureLayer(stripe, SmoothMotion(base=placement(stripe.shape, size, center=at)), alpha=alpha,
+                         modulation=modulation))

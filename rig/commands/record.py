@@ -22,6 +22,7 @@ SCENE_HELP = """scenes:
   static     nothing moves (zero-event check)
   charuco    blinking ChArUco board on a monitor, six poses of 1 s (homography calibration)
   led        a stripe of wall lit by a blinking LED (line-time calibration)
+  calibration  the charuco board for 6 s, then the LED: one session for `rig calibrate all`
 textures: dead_leaves (procedural), checker, and the photographs bundled with scikit-image:
   astronaut brick camera chelsea coffee coins grass gravel hubble moon page retina rocket text motorcycle
 

@@ -1,0 +1,161 @@
+"""Calibrate a rig from a recorded session: time sync, line time, homography, and the file they go in.
+
+Each step reads what it needs from the session, returns its result with residuals, and can save a
+plot a person judges at a glance. `update_calibration` merges results into the calibration file,
+keeping what is already there for the other parts.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from calib.calibration import Calibration, load, save
+from calib.homography import BoardSpec, HomographyResult, blink_views, detect_board, fit_homography
+from calib.line_time import LineTimeResult, led_edges, line_time_from_led
+from calib.time_sync import SyncResult, sync_from_content, sync_from_triggers
+from drivers.interface import RSFrame, decode_packets
+from rig.errors import CalibrationError
+
+__all__ = ["SessionData", "calibrate_homography", "calibrate_line_time", "calibrate_sync", "load_session_data",
+           "split_bursts", "update_calibration"]
+
+_FAST_BURSTS_S = 0.05  # bursts closer than this are an LED; a blinking monitor is slower
+
+
+@dataclass
+class SessionData:
+    path: Path
+    frames: list[RSFrame]
+    cd: np.ndarray
+    triggers: np.ndarray
+    event_size: tuple[int, int]
+
+    @property
+    def rs_size(self) -> tuple[int, int]:
+        return (self.frames[0].width, self.frames[0].height)
+
+
+def load_session_data(path: str | os.PathLike) -> SessionData:
+    """All frames and all decoded events of a (calibration-length) session."""
+    from rig.session_reader import SessionReader
+
+    with SessionReader(path) as session:
+        frames = list(session.frames())
+        decoded = list(decode_packets(session.packets()))
+    if not frames:
+        raise CalibrationError(f"{path}: the session has no RS frames")
+    if not decoded:
+        raise CalibrationError(f"{path}: the session has no events")
+    cd = np.concatenate([d.cd for d in decoded])
+    triggers = np.concatenate([d.triggers for d in decoded])
+    size = (decoded[0].packet.width, decoded[0].packet.height)
+    return SessionData(Path(path), frames, cd[np.argsort(cd["t"], kind="stable")], triggers, size)
+
+
+def split_bursts(cd: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Event bursts (whole-view blinks) split into fast ones (an LED) and slow ones (the monitor)."""
+    times, polarity = led_edges(cd, bin_us=200, min_fraction=0.2)
+    gaps = np.full(len(times), np.inf)
+    for pol in (0, 1):
+        idx = np.flatnonzero(polarity == pol)
+        if len(idx) > 1:
+            d = np.diff(times[idx])
+            gaps[idx] = np.minimum(np.r_[np.inf, d], np.r_[d, np.inf])
+    fast = gaps < _FAST_BURSTS_S * 1e6
+    return {"led": (times[fast], polarity[fast]), "board": (times[~fast], polarity[~fast])}
+
+
+def calibrate_sync(data: SessionData, *, channel: int | None = None) -> SyncResult:
+    """From trigger edges when there are any, else from content (with a coarser result)."""
+    starts = np.array([f.exposure_start_ns for f in data.frames])
+    ids = np.array([f.frame_id for f in data.frames])
+    if len(data.triggers) >= 6:
+        return sync_from_triggers(starts, ids, data.triggers, channel=channel)
+    return sync_from_content(data.frames, data.cd["t"], data.cd["y"], event_height=data.event_size[1])
+
+
+def calibrate_line_time(data: SessionData, sync: SyncResult) -> LineTimeResult:
+    times, polarity = split_bursts(data.cd)["led"]
+    if len(times) < 4:
+        raise CalibrationError(f"{data.path}: no blinking LED found in the events (needs a few hundred Hz)")
+    frames = data.frames
+    lo, hi = times.min(), times.max()
+    mapped = sync.scale * np.array([lo, hi]) + sync.offset_us
+    frames = [f for f in frames if mapped[0] <= f.exposure_start_ns / 1e3 <= mapped[1]]
+    return line_time_from_led(frames, sync.scale * times + sync.offset_us, polarity)
+
+
+def calibrate_homography(data: SessionData, sync: SyncResult, *, board: BoardSpec | None = None,
+                         method: str = "ransac") -> tuple[HomographyResult, list]:
+    """Board corners in RS frames and event blink views at the same time, pooled into one homography."""
+    spec = board or BoardSpec()
+    w, h = data.event_size
+    views = blink_views(data.cd, w, h, edges=split_bursts(data.cd)["board"])
+    if not views:
+        raise CalibrationError(f"{data.path}: no board blinks found in the events")
+    starts = np.array([f.exposure_start_ns / 1e3 for f in data.frames])
+    period = float(np.median(np.diff(starts))) if len(starts) > 1 else 0.0
+    pairs, used = [], []
+    for t_on, image in views:
+        ids_e, corners_e, _ = detect_board(image, spec)
+        if len(ids_e) < 4:
+            continue
+        t_rs = sync.scale * t_on + sync.offset_us
+        # A frame exposed entirely after the board lit up, within the same blink.
+        readout = (data.frames[0].height - 1) * data.frames[0].line_time_ns / 1e3 + data.frames[0].exposure_ns / 1e3
+        on_us = _board_on_us(views, t_on)
+        candidates = np.flatnonzero((starts > t_rs + 0.1 * period) & (starts + readout < t_rs + on_us))
+        # Every frame of this blink sees the same still board: average their corners (less noise).
+        found: dict[int, list] = {}
+        for k in candidates:
+            ids_r, corners_r, _ = detect_board(data.frames[k].image, spec, mirrored=False)
+            for i, c in zip(ids_r.tolist(), corners_r, strict=True):
+                found.setdefault(i, []).append(c)
+        ids_r = np.array(sorted(found), np.int32)
+        corners_r = np.array([np.mean(found[i], axis=0) for i in ids_r]).reshape(-1, 2)
+        common, ie, ir = np.intersect1d(ids_e, ids_r, return_indices=True)
+        if len(common) >= 4:
+            pairs.append((corners_e[ie], corners_r[ir]))
+            used.append((t_on, [int(data.frames[k].frame_id) for k in candidates], len(common)))
+    return fit_homography(pairs, method=method), used
+
+
+def _board_on_us(views: list, t_on: float) -> float:
+    """How long the board stays lit after t_on: half the blink period, from the views' spacing."""
+    times = np.array([t for t, _ in views])
+    gaps = np.diff(times)
+    return float(np.median(gaps)) / 2 if len(gaps) else 100_000.0
+
+
+def update_calibration(out: str | os.PathLike, data: SessionData, *, sync: SyncResult | None = None,
+                       line: LineTimeResult | None = None, homography: HomographyResult | None = None) -> Calibration:
+    """Merge results into `out` (created if absent; sizes must match an existing file)."""
+    out = Path(out)
+    if out.exists():
+        calibration = load(out)
+        if tuple(calibration.rs_size) != data.rs_size or tuple(calibration.event_size) != data.event_size:
+            raise CalibrationError(f"{out}: calibration is for RS {calibration.rs_size} / events "
+                                   f"{calibration.event_size}, but {data.path} has RS {data.rs_size} / events "
+                                   f"{data.event_size}; write to a new file")
+    else:
+        calibration = Calibration(rs_size=data.rs_size, event_size=data.event_size)
+    residuals = dict(calibration.extra.get("residuals", {}))
+    if sync is not None:
+        calibration.clock_scale, calibration.clock_offset_us = sync.scale, sync.offset_us
+        residuals["sync"] = sync.to_dict()
+    if line is not None:
+        calibration.line_time_us = line.line_time_us
+        calibration.extra["row0_offset_us"] = line.row0_offset_us
+        residuals["line_time"] = line.to_dict()
+    if homography is not None:
+        calibration.homography_event_to_rs = homography.homography_event_to_rs
+        residuals["homography"] = homography.to_dict()
+    calibration.extra["residuals"] = residuals
+    calibration.extra["exposure_us"] = data.frames[0].exposure_ns / 1e3
+    calibration.extra["source_session"] = str(data.path)
+    save(calibration, out)
+    return calibration

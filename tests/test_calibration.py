@@ -1,0 +1,220 @@
+"""Rig calibration against simulated truth: sync, line time, homography, the file, the command line."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+import drivers
+from calib import calibrate as cal
+from calib.calibration import Calibration, load, save
+from calib.line_time import led_edges, line_time_from_led
+from calib.time_sync import sync_from_content, sync_from_triggers
+from drivers.interface import decode_packets
+from drivers.sim import ClockModel, EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig, SyncConfig
+from rig.cli import main
+from rig.errors import CalibrationError
+from rig.simulate import simulate_session
+
+
+def _truth_rs_us(clock: ClockModel, t_event_us: float) -> float:
+    # event_us = a * rs_ns + b  =>  rs_us = (event_us - b) / a / 1000
+    return (t_event_us - clock.ev_at_rs_zero) / clock.ev_per_rs / 1000
+
+
+def _simulate(config: SimConfig, seconds: float):
+    rig = SimRig(config)
+    frames = list(rig.frames(seconds))
+    decoded = list(decode_packets(rig.event_packets(seconds)))
+    return rig, frames, np.concatenate([d.cd for d in decoded]), np.concatenate([d.triggers for d in decoded])
+
+
+def test_sync_from_triggers_with_drops_meets_the_targets():
+    clock = ClockModel(ev_offset_us=16_600_000, drift_ppm=-43.0)
+    config = SimConfig(rs=RSCameraConfig(width=160, height=96, fps=50, line_time_ns=50_000, exposure_ns=500_000),
+                       events=EventCameraConfig(width=150, height=100), scene=SceneConfig(name="static"),
+                       clock=clock, sync=SyncConfig(jitter_us=1.0, drop_trigger_prob=0.05), seed=11)
+    rig, frames, _, triggers = _simulate(config, 4.0)
+    frames = frames[:57] + frames[58:]  # and one frame lost on the way to the host
+    result = sync_from_triggers(np.array([f.exposure_start_ns for f in frames]),
+                                np.array([f.frame_id for f in frames]), triggers)
+    mid = clock.ev_us(2.0)
+    offset_error = abs(result.scale * mid + result.offset_us - _truth_rs_us(clock, mid))
+    drift_error = abs(result.drift_ppm - clock.drift_ppm)
+    print(f"\nsync from triggers: offset error {offset_error:.2f} us, drift error {drift_error:.3f} ppm, "
+          f"{result.pairs} pairs, {len(result.unpaired_frames)} unpaired frames, RMS {result.residual_rms_us:.2f} us")
+    assert offset_error <= 10 and drift_error <= 1
+    n_frames = rig.frame_count(4.0)
+    assert result.pairs >= 0.9 * n_frames and 57 not in [f.frame_id for f in frames]
+    assert abs(result.exposure_active_us - config.rs.exposure_ns / 1e3) < 5
+
+
+def test_sync_needs_triggers_that_match_frames():
+    frames_ns = np.arange(20) * 50_000_000
+    triggers = np.zeros(3, drivers.TRIGGER_DTYPE)
+    with pytest.raises(CalibrationError, match="at least 3 frames and 3 rising"):
+        sync_from_triggers(frames_ns, np.arange(20), triggers)
+
+
+def test_content_based_sync_without_triggers():
+    config = SimConfig(rs=RSCameraConfig(width=320, height=180), events=EventCameraConfig(width=320, height=180),
+                       scene=SceneConfig(name="objects"), sync=SyncConfig(enabled=False), seed=2)
+    rig, frames, cd, triggers = _simulate(config, 2.0)
+    assert len(triggers) == 0
+    result = sync_from_content(frames, cd["t"], cd["y"], event_height=180)
+    mid = config.clock.ev_us(1.0)
+    error = abs(result.offset_us + mid - _truth_rs_us(config.clock, mid))
+    print(f"\ncontent-based sync: offset error {error / 1000:.2f} ms (target 1 ms, not yet met)")
+    assert error < 50_000  # within one frame period; the 1 ms target is open work
+
+
+def test_line_time_from_blinking_led():
+    line_ns = 37_300
+    config = SimConfig(rs=RSCameraConfig(width=320, height=240, line_time_ns=line_ns, exposure_ns=150_000),
+                       events=EventCameraConfig(width=320, height=240), scene=SceneConfig(name="led"), seed=3)
+    _, frames, cd, triggers = _simulate(config, 1.0)
+    sync = sync_from_triggers(np.array([f.exposure_start_ns for f in frames]),
+                              np.array([f.frame_id for f in frames]), triggers)
+    times, polarity = led_edges(cd)
+    # The camera reports a wrong line time: the measurement must not follow it, and says so.
+    reported = [dataclasses.replace(f, line_time_ns=round(line_ns * 1.04)) for f in frames]
+    result = line_time_from_led(reported, sync.scale * times + sync.offset_us, polarity)
+    error = abs(result.line_time_us / (line_ns / 1e3) - 1)
+    print(f"\nline time: {result.line_time_us:.4f} us, error {error:.4%}, from {result.edges_used} edges")
+    assert error <= 0.002
+    assert result.disagreement == pytest.approx(1 / 1.04 - 1, abs=0.003)
+
+
+@pytest.fixture(scope="module")
+def calibration_session(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cal") / "calibration.mcap"
+    config = SimConfig(rs=dataclasses.replace(RSCameraConfig(), exposure_ns=150_000),
+                       scene=SceneConfig(name="calibration"), seed=5)
+    simulate_session(path, config, 7.0, truth_per_frame=0)
+    return path, SimRig(config)
+
+
+def test_homography_meets_the_target_with_the_mirror_flip(calibration_session):
+    path, rig = calibration_session
+    data = cal.load_session_data(path)
+    sync = cal.calibrate_sync(data)
+    result, used = cal.calibrate_homography(data, sync)
+    assert result.mirrored and np.linalg.det(rig.event_from_rs[:2, :2]) < 0
+    # Transfer error: RS point -> true event pixel -> our homography -> RS point, over the field the
+    # board poses covered (where a calibration can promise anything) and, for the record, the frame.
+    gx, gy = np.meshgrid(np.linspace(0, 639, 65), np.linspace(0, 359, 37))
+    p = np.stack([gx.ravel(), gy.ravel(), np.ones(gx.size)])
+    q = rig.event_from_rs @ p
+    back = result.homography_event_to_rs @ (q / q[2])
+    err2 = np.sum((back[:2] / back[2] - p[:2]) ** 2, axis=0)
+    hull = cv2.convexHull(result.points_rs.astype(np.float32))
+    covered = np.array([cv2.pointPolygonTest(hull, (float(x), float(y)), False) >= 0 for x, y in p[:2].T])
+    rms_covered, rms_frame = float(np.sqrt(err2[covered].mean())), float(np.sqrt(err2.mean()))
+    print(f"\nhomography: transfer RMS {rms_covered:.3f} px over the board-covered field "
+          f"({covered.mean():.0%} of the frame), {rms_frame:.3f} px over the whole frame; "
+          f"{result.inliers} corners from {len(used)} views")
+    assert rms_covered <= 0.2 and rms_frame <= 0.2
+
+
+def test_calibrate_all_end_to_end(calibration_session, tmp_path, capsys):
+    path, rig = calibration_session
+    out = tmp_path / "calib.json"
+    assert main(["calibrate", "all", str(path), "--out", str(out)]) == 0
+    calibration = load(out)
+    data = json.loads(out.read_text())
+    assert {"version", "rs_size", "event_size", "homography_event_to_rs", "clock", "line_time_us"} <= set(data)
+    assert data["rs_size"] == [640, 360] and data["event_size"] == [640, 360]
+    assert abs(calibration.line_time_us - 40.0) / 40.0 <= 0.002
+    for name in ("sync", "line_time", "homography"):
+        assert out.with_suffix(f".{name}.png").stat().st_size > 1000
+    printed = capsys.readouterr().out
+    assert "sync (triggers)" in printed and "line time" in printed and "homography" in printed
+
+
+def test_calibrate_all_on_an_imported_session(calibration_session, tmp_path):
+    """Frames as PNG + CSV and events as a RAW file, as other programs would leave them."""
+    path, _ = calibration_session
+    from rig.session_reader import SessionReader
+
+    frames_dir = tmp_path / "frames"
+    frames_dir.mkdir()
+    rows = ["frame,exposure_start_us,exposure_us,line_time_us"]
+    with SessionReader(path) as s:
+        for f in s.frames():
+            name = f"frame_{f.frame_id:05d}.png"
+            cv2.imwrite(str(frames_dir / name), f.image)
+            rows.append(f"{name},{f.exposure_start_ns // 1000},{f.exposure_ns // 1000},{f.line_time_ns / 1000}")
+        decoded = list(decode_packets(s.packets()))
+    (tmp_path / "times.csv").write_text("\n".join(rows) + "\n")
+    cd = np.concatenate([d.cd for d in decoded])
+    tr = np.concatenate([d.triggers for d in decoded])
+    drivers.write_raw(tmp_path / "events.raw", cd, tr, width=640, height=360)
+    session = tmp_path / "imported.mcap"
+    assert main(["import", "--events", str(tmp_path / "events.raw"), "--frames", str(frames_dir),
+                 "--frame-times", str(tmp_path / "times.csv"), "--out", str(session)]) == 0
+    out = tmp_path / "calib.json"
+    assert main(["calibrate", "all", str(session), "--out", str(out), "--no-plots"]) == 0
+    assert abs(load(out).line_time_us - 40.0) / 40.0 <= 0.002
+
+
+def test_board_image_command(tmp_path):
+    out = tmp_path / "board.png"
+    assert main(["calibrate", "board", "--out", str(out), "--size", "1200x800",
+                 "--board", "charuco:11x8:DICT_5X5_100:0.7"]) == 0
+    assert cv2.imread(str(out)).shape[:2] == (800, 1200)
+
+
+def test_calibration_file_round_trip_and_mapping(tmp_path):
+    h = np.array([[-1.0, 0, 639], [0, 1, 0], [0, 0, 1]])
+    calibration = Calibration(rs_size=(640, 360), event_size=(640, 360), homography_event_to_rs=h,
+                              clock_scale=1.00001, clock_offset_us=-250.0, line_time_us=40.0,
+                              extra={"note": "x"})
+    path = save(calibration, tmp_path / "c.json")
+    again = load(path)
+    np.testing.assert_allclose(again.homography_event_to_rs, h)
+    assert (again.clock_scale, again.clock_offset_us, again.line_time_us, again.extra["note"]) == (
+        1.00001, -250.0, 40.0, "x")
+    cd = np.zeros(3, drivers.EVENT_DTYPE)
+    cd["x"], cd["y"], cd["t"] = [0, 100, 5], [10, 20, 400], [1000, 2000, 3000]
+    mapped = again.map_events(cd)
+    assert mapped["x"].tolist() == [639, 539] and mapped["y"].tolist() == [10, 20]  # third is outside the view
+    assert mapped["t"].tolist() == [round(1.00001 * 1000 - 250), round(1.00001 * 2000 - 250)]
+
+
+@pytest.mark.parametrize("content, problem", [
+    ("{", "not valid JSON"),
+    ("[]", "not a JSON object"),
+    ('{"rs_size": [640, 360], "event_size": [640, 360]}', "version"),
+    ('{"version": 99, "rs_size": [640, 360], "event_size": [640, 360]}', "newer"),
+    ('{"version": 1, "rs_size": [640], "event_size": [640, 360]}', "rs_size"),
+    ('{"version": 1, "rs_size": [640, 360], "event_size": [640, 360], "homography_event_to_rs": [[1, 0], [0, 1]]}',
+     "3x3"),
+    ('{"version": 1, "rs_size": [640, 360], "event_size": [640, 360], "clock": {"scale": 2, "offset_us": 0}}',
+     "scale"),
+    ('{"version": 1, "rs_size": [640, 360], "event_size": [640, 360], "line_time_us": -3}', "line_time_us"),
+])
+def test_invalid_calibration_files_give_one_line_errors(tmp_path, content, problem):
+    path = tmp_path / "bad.json"
+    path.write_text(content)
+    with pytest.raises(CalibrationError, match=problem) as info:
+        load(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_missing_calibration_parts_say_which_step_to_run():
+    calibration = Calibration(rs_size=(640, 360), event_size=(640, 360))
+    with pytest.raises(CalibrationError, match="rig calibrate clock|rig calibrate homography"):
+        calibration.map_events(np.zeros(1, drivers.EVENT_DTYPE))
+    with pytest.raises(CalibrationError, match="no such calibration file"):
+        load("/nonexistent/calib.json")
+
+
+def test_updating_a_calibration_from_another_rig_is_refused(calibration_session, tmp_path):
+    path, _ = calibration_session
+    other = tmp_path / "other.json"
+    save(Calibration(rs_size=(2880, 1860), event_size=(1280, 720)), other)
+    assert main(["calibrate", "sync", str(path), "--out", str(other), "--no-plots"]) == 1
