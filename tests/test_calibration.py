@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import drivers
+from calib import Calibration, load, save
 from calib import calibrate as cal
-from calib.calibration import Calibration, load, save
 from calib.line_time import led_edges, line_time_from_led
 from calib.time_sync import sync_from_content, sync_from_triggers
 from drivers.interface import decode_packets
