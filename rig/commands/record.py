@@ -12,7 +12,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-from rig.errors import DeviceError, RigError
+from rig.errors import RigError
 
 SCENE_HELP = """scenes:
   pan        textured plane: translation, rotation, zoom, hand shake (RS skew; training data)
@@ -28,7 +28,10 @@ textures: dead_leaves (procedural), checker, and the photographs bundled with sc
 
 --config takes a TOML file with optional tables [scene], [rs], [events], [clock], [sync] and a
 top-level seed, whose keys are the fields of drivers.sim's SceneConfig, RSCameraConfig,
-EventCameraConfig, ClockModel and SyncConfig; options given on the command line win."""
+EventCameraConfig, ClockModel and SyncConfig; options given on the command line win. For live
+cameras: [lucid] pixel_format, exposure_us, gain_db, fps, ptp, exposure_active_line, line_time_us;
+[genicam] serial, exposure_us, line_time_us, max_frames; [prophesee] erc_rate and a [prophesee.biases]
+table (bias_diff_on = 10, ...)."""
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -61,17 +64,32 @@ def add_sim_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-triggers", action="store_true", help="ExposureActive not wired to Trigger In")
 
 
+_LIVE_TABLES = ("lucid", "genicam", "prophesee")
+
+
+def _read_config(args: argparse.Namespace) -> dict:
+    if args.config is None:
+        return {}
+    try:
+        return tomllib.loads(args.config.read_text())
+    except OSError as error:
+        raise RigError(f"{args.config}: cannot read: {error.strerror}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise RigError(f"{args.config}: not valid TOML: {error}") from None
+
+
+def _live_options(args: argparse.Namespace, table: str, allowed: tuple[str, ...]) -> dict:
+    options = dict(_read_config(args).get(table, {}))
+    unknown = set(options) - set(allowed)
+    if unknown:
+        raise RigError(f"{args.config}: [{table}] has unknown key(s) {sorted(unknown)}; known: {', '.join(allowed)}")
+    return options
+
+
 def sim_config_from_args(args: argparse.Namespace):
     from drivers.sim import SimConfig
 
-    data: dict = {}
-    if args.config is not None:
-        try:
-            data = tomllib.loads(args.config.read_text())
-        except OSError as error:
-            raise RigError(f"{args.config}: cannot read: {error.strerror}") from None
-        except tomllib.TOMLDecodeError as error:
-            raise RigError(f"{args.config}: not valid TOML: {error}") from None
+    data = {k: v for k, v in _read_config(args).items() if k not in _LIVE_TABLES}
     try:
         config = SimConfig.from_dict(data)
     except (TypeError, ValueError) as error:
@@ -167,9 +185,23 @@ def _open_backend(spec: str, role: str, args: argparse.Namespace, rig_cache: dic
         if not arg:
             raise RigError("replay needs a file: --rs replay:session.mcap")
         return (ReplayFrameSource if role == "rs" else ReplayEventSource)(arg)
+    if kind == "lucid" and role == "rs":
+        from drivers.lucid import LucidFrameSource
+
+        return LucidFrameSource(arg or None, **_live_options(args, "lucid", (
+            "pixel_format", "exposure_us", "gain_db", "fps", "ptp", "exposure_active_line", "line_time_us")))
+    if kind == "genicam" and role == "rs":
+        from drivers.lucid import GenTLFrameSource
+
+        return GenTLFrameSource(arg or None, **_live_options(args, "genicam", ("serial", "exposure_us",
+                                                                              "line_time_us", "max_frames")))
+    if kind == "prophesee" and role == "ev":
+        from drivers.prophesee import PropheseeEventSource
+
+        return PropheseeEventSource(arg or None, **_live_options(args, "prophesee", ("biases", "erc_rate")))
     if kind in ("lucid", "genicam", "prophesee"):
-        raise DeviceError(f"--{'rs' if role == 'rs' else 'ev'} {spec}: live {kind} cameras are not supported by "
-                          "this version yet (use sim or replay:FILE)")
+        raise RigError(f"{kind} is {'an RS' if kind != 'prophesee' else 'an event'} camera backend: use it with "
+                       f"--{'rs' if kind != 'prophesee' else 'ev'}")
     raise RigError(f"unknown backend {spec!r}; use sim, replay:FILE, lucid, genicam or prophesee")
 
 
@@ -181,20 +213,22 @@ def run_record(args: argparse.Namespace) -> int:
     cache: dict = {}
     frames = _open_backend(args.rs, "rs", args, cache)
     events = _open_backend(args.ev, "ev", args, cache)
-    writer = SessionWriter(args.out, compression=args.compression)
     simulated = args.rs == "sim" and args.ev == "sim"
-    rig_record = {"kind": "simulated" if simulated else "recorded", "rs_backend": args.rs, "ev_backend": args.ev}
-    if "rig" in cache:
-        rig_record["config"] = cache["rig"].config.to_dict()
-    writer.add_metadata("rig", rig_record)
-    writer.add_metadata("devices", device_metadata(frames, events))
-    truth = None
-    if simulated:
-        rig = cache["rig"]
-        writer.add_metadata("truth", {"note": "ground truth of a simulated rig", **rig.truth(),
-                                      "sim_config": rig.config.to_dict(), "truth_per_frame": args.truth_per_frame})
-        truth = truth_images(rig, args.duration, args.truth_per_frame) if args.truth_per_frame > 0 else None
-    with frames, events:
+    with frames, events:  # open first: live backends learn their model, serial and size on opening
+        writer = SessionWriter(args.out, compression=args.compression)
+        rig_record = {"kind": "simulated" if simulated else "recorded", "rs_backend": args.rs,
+                      "ev_backend": args.ev}
+        if "rig" in cache:
+            rig_record["config"] = cache["rig"].config.to_dict()
+        writer.add_metadata("rig", rig_record)
+        writer.add_metadata("devices", device_metadata(frames, events))
+        truth = None
+        if simulated:
+            rig = cache["rig"]
+            writer.add_metadata("truth", {"note": "ground truth of a simulated rig", **rig.truth(),
+                                          "sim_config": rig.config.to_dict(),
+                                          "truth_per_frame": args.truth_per_frame})
+            truth = truth_images(rig, args.duration, args.truth_per_frame) if args.truth_per_frame > 0 else None
         live = any(s.info.backend not in ("sim", "replay") for s in (frames, events))
         result = record(writer, frames, events, duration_s=args.duration if live else None, truth=truth,
                         progress=_progress)

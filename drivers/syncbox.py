@@ -1,0 +1,124 @@
+"""USB HID sync box: an MCP2221A (04d8:00dd) whose GPIO pin pulses both cameras' trigger inputs.
+
+It marks the start and stop of a recording in both streams (the event camera time-stamps the edge on
+its Trigger In, the RS camera on a line input), so calibration can bound the clock offset. Every
+command is a 64-byte HID report on 1 ms USB frames: expect about a millisecond of latency and
+jitter. That is fine for a marker both sensors time-stamp themselves, and useless as a frame clock.
+
+Commands (MCP2221A datasheet, and Linux drivers/hid/hid-mcp2221.c):
+* 0x61 GET SRAM SETTINGS: reply bytes 22..25 hold the GP0..GP3 settings.
+* 0x60 SET SRAM SETTINGS: byte 7 bit 7 = load a new GPIO configuration from bytes 8..11
+  (per pin: bits 2..0 function, 0 = GPIO; bit 3 direction, 0 = output; bit 4 output value).
+* 0x50 SET GPIO: per pin n, bytes 2+4n..5+4n = alter value, value, alter direction, direction.
+Replies echo the command in byte 0 and give the status in byte 1 (0 = success).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from rig.errors import DeviceError
+
+__all__ = ["MCP2221_PID", "MCP2221_VID", "SyncBox", "find_sync_boxes"]
+
+MCP2221_VID, MCP2221_PID = 0x04D8, 0x00DD
+_SET_GPIO, _SET_SRAM, _GET_SRAM = 0x50, 0x60, 0x61
+_NOT_GPIO = 0xEE
+_REPORT = 64
+
+
+def _hid_module(hid_module):
+    if hid_module is not None:
+        return hid_module
+    try:
+        import hid  # the hidapi wheel (libusb backend); `hidraw` keeps the kernel driver bound
+    except ImportError:
+        raise DeviceError("sync box: the hidapi package is not installed (pip install hidapi)") from None
+    return hid
+
+
+def find_sync_boxes(hid_module=None) -> list[dict]:
+    """Connected MCP2221A sync boxes (hidapi's enumerate entries)."""
+    return list(_hid_module(hid_module).enumerate(MCP2221_VID, MCP2221_PID))
+
+
+@dataclass
+class SyncBox:
+    """One MCP2221A; `pin` (0..3) drives the trigger lines.
+
+    Args:
+        hid_module: the hidapi module (tests pass a fake that records reports).
+        path: a specific device from `find_sync_boxes()`; default the first.
+    """
+
+    pin: int = 0
+    hid_module: object = None
+    path: bytes | None = None
+    host_times_ns: list[int] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.pin <= 3:
+            raise ValueError(f"SyncBox: pin must be 0..3 (GP0..GP3), not {self.pin}")
+        self._hid = _hid_module(self.hid_module)
+        self._dev = None
+
+    def open(self) -> None:
+        dev = self._hid.device()
+        try:
+            if self.path is not None:
+                dev.open_path(self.path)
+            else:
+                dev.open(MCP2221_VID, MCP2221_PID)
+        except OSError:
+            raise DeviceError("sync box (MCP2221A 04d8:00dd) not found or not accessible: plug it in, and add a "
+                              'udev rule ATTRS{idVendor}=="04d8", ATTRS{idProduct}=="00dd", MODE="0666"') from None
+        self._dev = dev
+        settings = self._command([_GET_SRAM])
+        pins = list(settings[22:26])
+        pins[self.pin] = 0x00  # GPIO function, output, low
+        self._command([_SET_SRAM, 0, 0, 0, 0, 0, 0, 0x80, *pins])
+
+    def close(self) -> None:
+        if self._dev is not None:
+            self._dev.close()
+            self._dev = None
+
+    def __enter__(self) -> SyncBox:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def set_level(self, high: bool) -> int:
+        """Drive the pin; returns the host time (ns) just before the command went out."""
+        report = [0] * 18
+        report[0] = _SET_GPIO
+        base = 2 + 4 * self.pin
+        report[base], report[base + 1] = 1, int(bool(high))
+        t = time.monotonic_ns()
+        reply = self._command(report)
+        if reply[base + 1] == _NOT_GPIO:
+            raise DeviceError(f"sync box: GP{self.pin} is not configured as a GPIO")
+        self.host_times_ns.append(t)
+        return t
+
+    def pulse(self, width_ms: float = 5.0) -> int:
+        """A marker pulse (rising then falling edge); returns the host time of the rising command."""
+        t = self.set_level(True)
+        time.sleep(width_ms / 1000)
+        self.set_level(False)
+        return t
+
+    def _command(self, payload: list[int]) -> bytes:
+        if self._dev is None:
+            raise DeviceError("sync box: call open() first")
+        report = bytes(payload) + bytes(_REPORT - len(payload))
+        self._dev.write(b"\x00" + report)  # report id 0, then the 64-byte report
+        reply = bytes(self._dev.read(_REPORT, 1000))
+        if len(reply) < 2 or reply[0] != payload[0]:
+            raise DeviceError(f"sync box: no reply to command 0x{payload[0]:02x} (is it an MCP2221A?)")
+        if reply[1] != 0:
+            raise DeviceError(f"sync box: command 0x{payload[0]:02x} failed with status 0x{reply[1]:02x}")
+        return reply
