@@ -55,7 +55,7 @@ class LucidFrameSource(Backend):
     """A LUCID camera through arena_api.
 
     Args:
-        serial: camera serial (default: the first camera found).
+        serial: camera serial or model name (default: the first camera found).
         pixel_format: e.g. "BayerRG8", "Mono8", "Mono12".
         exposure_us, gain_db, fps: acquisition settings.
         ptp: enable IEEE 1588 so camera timestamps follow the network's clock.
@@ -85,8 +85,8 @@ class LucidFrameSource(Backend):
     def open(self) -> None:
         system = self._arena.system.system
         infos = list(system.device_infos)
-        if self.serial:
-            infos = [i for i in infos if str(i.get("serial")) == str(self.serial)]
+        if self.serial:  # a serial number or a model name
+            infos = [i for i in infos if str(self.serial) in (str(i.get("serial")), str(i.get("model")))]
         if not infos:
             raise DeviceError(f"no LUCID camera{' with serial ' + self.serial if self.serial else ''} found: "
                               "check the GigE link, the camera's IP configuration and that ArenaView sees it")

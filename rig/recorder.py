@@ -107,7 +107,8 @@ class _Stream:
 def record(writer: SessionWriter, frames: FrameSource | None, events: EventSource | None, *,
            duration_s: float | None = None, truth: Iterator[tuple[np.ndarray, int, int]] | None = None,
            stop: threading.Event | None = None, progress: Callable[[str], None] | None = None,
-           frame_queue: int = 16, packet_queue: int = 512) -> RecordingResult:
+           markers: Callable[[str], None] | None = None, frame_queue: int = 16,
+           packet_queue: int = 512) -> RecordingResult:
     """Record until the sources end, `duration_s` of wall time passes, or `stop` is set.
 
     Args:
@@ -115,6 +116,8 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
         frames, events: opened sources (either may be None).
         truth: simulated sessions: (gs_image, rs_time_ns, log_time_ns) to store as ground truth.
         progress: called about twice a second with a one-line status.
+        markers: called with "start" once the cameras stream and "stop" before they are stopped
+            (a sync box pulses both trigger inputs there).
     """
     stop = stop or threading.Event()
     streams: list[_Stream] = []
@@ -129,6 +132,8 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
     start = time.monotonic()
     for t in threads:
         t.start()
+    if markers:
+        markers("start")
     stopped_by, error = "end", None
     last_progress = 0.0
     truth_count = 0
@@ -145,6 +150,8 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
             elapsed = time.monotonic() - start
             if duration_s is not None and elapsed >= duration_s and not stop.is_set():
                 stopped_by = "duration"
+                if markers:
+                    markers("stop")
                 stop.set()
             if not wrote:
                 if all(s.done.is_set() and s.queue.empty() for s in streams):

@@ -140,6 +140,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("--ev", required=True, help="event camera backend")
     rec.add_argument("--duration", type=float, required=True, help="seconds to record")
     rec.add_argument("--out", required=True, type=Path, help="session file to write (.mcap)")
+    rec.add_argument("--sync-box", action="store_true",
+                     help="pulse an MCP2221A sync box's GP0 into both trigger inputs at start and stop")
     _add_output_options(rec)
     add_sim_options(rec)
     rec.set_defaults(run=run_record)
@@ -205,6 +207,16 @@ def _open_backend(spec: str, role: str, args: argparse.Namespace, rig_cache: dic
     raise RigError(f"unknown backend {spec!r}; use sim, replay:FILE, lucid, genicam or prophesee")
 
 
+def _sync_box(args: argparse.Namespace):
+    if not getattr(args, "sync_box", False):
+        return None
+    from drivers.syncbox import SyncBox
+
+    box = SyncBox()
+    box.open()
+    return box
+
+
 def run_record(args: argparse.Namespace) -> int:
     from rig.recorder import record
     from rig.session_writer import SessionWriter
@@ -214,6 +226,7 @@ def run_record(args: argparse.Namespace) -> int:
     frames = _open_backend(args.rs, "rs", args, cache)
     events = _open_backend(args.ev, "ev", args, cache)
     simulated = args.rs == "sim" and args.ev == "sim"
+    box = _sync_box(args)  # before any file is created: an absent box is an error, not an empty session
     with frames, events:  # open first: live backends learn their model, serial and size on opening
         writer = SessionWriter(args.out, compression=args.compression)
         rig_record = {"kind": "simulated" if simulated else "recorded", "rs_backend": args.rs,
@@ -230,6 +243,14 @@ def run_record(args: argparse.Namespace) -> int:
                                           "truth_per_frame": args.truth_per_frame})
             truth = truth_images(rig, args.duration, args.truth_per_frame) if args.truth_per_frame > 0 else None
         live = any(s.info.backend not in ("sim", "replay") for s in (frames, events))
-        result = record(writer, frames, events, duration_s=args.duration if live else None, truth=truth,
-                        progress=_progress)
+        marks: list[tuple[str, int]] = []
+        try:
+            result = record(writer, frames, events, duration_s=args.duration if live else None, truth=truth,
+                            progress=_progress, markers=(lambda what: marks.append((what, box.pulse())))
+                            if box else None)
+        finally:
+            if box:
+                box.close()
+        if marks:
+            print("sync box markers (host ns): " + ", ".join(f"{what} {t}" for what, t in marks))
     return _finish(result)
