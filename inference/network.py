@@ -1,0 +1,146 @@
+"""The EvUnroll network (CVPR 2022, Zhou et al.), after the paper's Sec. 3.3 and its public design.
+
+Inputs for one RS frame and one target time t_s (all (B, C, H, W), events already in RS pixels):
+* `rs`: the RS image in [0, 1] (1 or 3 channels);
+* `stack`: 16-bin polarity stack over the RS window (per-frame, independent of t_s);
+* `row_stack`: 16 bins aligned to each row's own exposure (per-frame; for the optional deblur);
+* `split`: 8 bins over [0, t_s] and 8 over [t_s, T];
+* `tmap`: each row's normalised mid-exposure time, and that minus t_s.
+
+Flow branch: a U-Net on the split stack predicts the flow from t_s to the window's start and end;
+scaled by each row's time offset (constant velocity), each back-warps the RS image; a second U-Net
+refines the GS-to-RS flow from the two warps, their flows, the RS image and the time map.
+Synthesis branch: a per-bin event encoder (cached per frame), a bidirectional ConvLSTM split at
+t_s, an attention block conditioned on the image and time map, and a fusion U-Net predicting a
+log-intensity residual: the synthesis image, which restores what the flow cannot (occlusions).
+Refine: an attention U-Net gives a mask m and a residual r: I = m * I_flow + (1 - m) * I_syn + r.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from torch import nn
+
+from inference.layers import ChannelAttention, ConvLSTMCell, UNet, backward_warp
+
+__all__ = ["EvUnroll", "EvUnrollConfig"]
+
+_LOG_EPS = 1.0 / 255.0
+
+
+@dataclass(frozen=True)
+class EvUnrollConfig:
+    """Network size: the public design is width 32, depth 3 (~27 M parameters); ours defaults small."""
+
+    channels: int = 1
+    width: int = 12
+    depth: int = 3
+    bins: int = 16
+    deblur: bool = True
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class EvUnroll(nn.Module):
+    def __init__(self, config: EvUnrollConfig = EvUnrollConfig()) -> None:  # noqa: B008 - frozen dataclass
+        super().__init__()
+        c, w, d, n = config.channels, config.width, config.depth, config.bins
+        self.channels, self.bins, self.depth, self.use_deblur = c, n, d, config.deblur
+        self.deblur = UNet(c + n, c, w, d)
+        self.flow_net = UNet(n, 4, w, d)
+        self.flow_refine = UNet(2 * c + 4 + c + 2, 2, w, d)
+        self.encoder = nn.Sequential(nn.Conv2d(1, w, 3, padding=1), nn.LeakyReLU(0.1, inplace=True),
+                                     nn.Conv2d(w, w, 3, padding=1), nn.LeakyReLU(0.1, inplace=True))
+        self.lstm_forward = ConvLSTMCell(w, w)
+        self.lstm_backward = ConvLSTMCell(w, w)
+        self.attention = ChannelAttention(2 * w, c + 2)
+        self.fusion = UNet(2 * w + c + 2, c, w, d)
+        self.refine = UNet(3 * c + 2, c + 1, w, d)
+        self.log_eps = _LOG_EPS
+        self.config_dict = {"channels": c, "width": w, "depth": d, "bins": n, "deblur": int(config.deblur)}
+
+    # --- per frame (independent of the target time) ----------------------------------------------
+    @torch.jit.export
+    def prepare(self, rs: torch.Tensor, stack: torch.Tensor, row_stack: torch.Tensor) -> tuple[torch.Tensor,
+                                                                                              torch.Tensor]:
+        """(RS image after deblurring (B, C, H, W), per-bin event features (B, bins, F, H, W))."""
+        if self.use_deblur:
+            rs = torch.clamp(rs + self.deblur(torch.cat([rs, row_stack], dim=1)), 0.0, 1.0)
+        b, n, h, w = stack.shape
+        feats = self.encoder(stack.reshape(b * n, 1, h, w))
+        return rs, feats.reshape(b, n, feats.shape[1], h, w)
+
+    # --- per target time ---------------------------------------------------------------------------
+    @torch.jit.export
+    def at_time(self, rs: torch.Tensor, feats: torch.Tensor, split: torch.Tensor, tmap: torch.Tensor,
+                target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(full output, flow-branch image, synthesis-branch image), each (B, C, H, W) in [0, 1].
+
+        `target`: (B,) normalised target time t_s in [0, 1].
+        """
+        i_flow = self._flow_branch(rs, split, tmap, target)
+        i_syn = self._synthesis_branch(rs, feats, tmap, target)
+        out = self.refine(torch.cat([i_flow, i_syn, rs, tmap], dim=1))
+        mask = torch.sigmoid(out[:, :1])
+        residual = out[:, 1:]
+        full = mask * i_flow + (1.0 - mask) * i_syn + residual
+        return torch.clamp(full, 0.0, 1.0), i_flow, i_syn
+
+    def _flow_branch(self, rs: torch.Tensor, split: torch.Tensor, tmap: torch.Tensor,
+                     target: torch.Tensor) -> torch.Tensor:
+        flows = self.flow_net(split)
+        to_start, to_end = flows[:, :2], flows[:, 2:]
+        row_time = tmap[:, :1]  # normalised time of each row
+        t = target.view(-1, 1, 1, 1)
+        # Constant velocity: the flow from t_s to a row's time scales with the time between them.
+        scale_start = (t - row_time) / torch.clamp(t, min=1e-3)
+        scale_end = (row_time - t) / torch.clamp(1.0 - t, min=1e-3)
+        flow_a, flow_b = to_start * scale_start, to_end * scale_end
+        warp_a, warp_b = backward_warp(rs, flow_a), backward_warp(rs, flow_b)
+        # Each row uses the flow on its own side of t_s; the refine net corrects both.
+        before = (row_time < t).to(rs.dtype)
+        flow = before * flow_a + (1.0 - before) * flow_b
+        delta = self.flow_refine(torch.cat([warp_a, warp_b, flow_a, flow_b, rs, tmap], dim=1))
+        return backward_warp(rs, flow + delta)
+
+    def _synthesis_branch(self, rs: torch.Tensor, feats: torch.Tensor, tmap: torch.Tensor,
+                          target: torch.Tensor) -> torch.Tensor:
+        b, n, f, h, w = feats.shape
+        split_bin = torch.clamp((target * n).round().long(), 0, n)  # bins before t_s go forward, after backward
+        zero = torch.zeros(b, f, h, w, dtype=feats.dtype, device=feats.device)
+        hf, cf = zero, zero
+        hb, cb = zero, zero
+        for k in range(n):
+            keep = (k < split_bin).to(feats.dtype).view(b, 1, 1, 1)
+            h_new, c_new = self.lstm_forward(feats[:, k], hf, cf)
+            hf, cf = keep * h_new + (1.0 - keep) * hf, keep * c_new + (1.0 - keep) * cf
+        for k in range(n - 1, -1, -1):
+            keep = (k >= split_bin).to(feats.dtype).view(b, 1, 1, 1)
+            h_new, c_new = self.lstm_backward(feats[:, k], hb, cb)
+            hb, cb = keep * h_new + (1.0 - keep) * hb, keep * c_new + (1.0 - keep) * cb
+        guide = torch.cat([rs, tmap], dim=1)
+        fused = self.attention(torch.cat([hf, hb], dim=1), guide)
+        log_residual = self.fusion(torch.cat([fused, rs, tmap], dim=1))
+        eps = self.log_eps
+        return torch.clamp(torch.exp(torch.log(rs + eps) + log_residual) - eps, 0.0, 1.0)
+
+    def forward(self, rs: torch.Tensor, stack: torch.Tensor, row_stack: torch.Tensor, split: torch.Tensor,
+                tmap: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """One target time per batch item: (B, C, H, W) in [0, 1]; H and W padded to 2**depth inside."""
+        multiple = 1 << self.depth
+        h, w = rs.shape[2], rs.shape[3]
+        ph, pw = (multiple - h % multiple) % multiple, (multiple - w % multiple) % multiple
+        if ph > 0 or pw > 0:
+            pad = [0, pw, 0, ph]
+            rs = F.pad(rs, pad, mode="replicate")
+            stack = F.pad(stack, pad, mode="replicate")
+            row_stack = F.pad(row_stack, pad, mode="replicate")
+            split = F.pad(split, pad, mode="replicate")
+            tmap = F.pad(tmap, pad, mode="replicate")
+        base, feats = self.prepare(rs, stack, row_stack)
+        out, _, _ = self.at_time(base, feats, split, tmap, target)
+        return out[:, :, :h, :w]
