@@ -1,0 +1,156 @@
+"""Training and test samples for the correction network, made by the simulated rig.
+
+A sample is one RS frame, the events of its readout window (already in RS pixels and on the RS clock,
+through the rig's true homography and clock model), its readout timing, and sharp GS truth at a few
+target times inside the window. The sensor is randomised (thresholds and their spread, background
+activity, refractory period, line time, exposure, speed, scene, texture) so a model trained on it
+depends on no single simulator setting.
+
+Crops keep the row timing right: a crop starting at row y0 starts its readout y0 line times after
+the frame's, so its t0 is recomputed, never copied. Horizontal flips are fine (rows keep their
+times); vertical flips would reverse the readout order and are not used.
+
+`python -m inference.dataset --split train --samples 2000 --out data/train` writes shards of
+samples; the two held-out splits use textures and seeds never used for training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from calib.calibration import Calibration
+from drivers.events import EVENT_DTYPE
+from drivers.interface import decode_packets
+from drivers.sim import ClockModel, EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig, SyncConfig
+from drivers.sim.textures import TEXTURES
+from inference.representations import RSTiming
+
+__all__ = ["HELD_OUT_TEXTURES", "SPLITS", "Sample", "crop_sample", "make_sample", "random_config"]
+
+HELD_OUT_TEXTURES = ("astronaut", "chelsea", "coffee", "grass")
+TRAIN_TEXTURES = tuple(t for t in TEXTURES if t not in HELD_OUT_TEXTURES)
+# Seeds: training draws from [0, 1e6); the held-out sets from their own ranges, never overlapping.
+SPLITS = {"train": (0, 1_000_000, TRAIN_TEXTURES, False),
+          "test-clean": (2_000_000, 2_001_000, HELD_OUT_TEXTURES, False),
+          "test-noisy": (3_000_000, 3_001_000, HELD_OUT_TEXTURES, True)}
+
+
+@dataclass
+class Sample:
+    """One training item. Times are microseconds on the RS clock; `events` use the CD dtype in RS pixels."""
+
+    rs: np.ndarray  # (H, W) float32 in [0, 1]
+    events: np.ndarray
+    timing: RSTiming
+    targets_us: np.ndarray  # (K,)
+    truth: np.ndarray  # (K, H, W) float32 in [0, 1]
+
+    def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
+        t = self.timing
+        return {f"{prefix}rs": self.rs, f"{prefix}events": self.events, f"{prefix}targets": self.targets_us,
+                f"{prefix}truth": self.truth,
+                f"{prefix}timing": np.array([t.t0_us, t.line_time_us, t.exposure_us, t.height], np.float64)}
+
+
+def random_config(seed: int, *, textures: tuple[str, ...] = TRAIN_TEXTURES, noisy: bool = False,
+                  size: tuple[int, int] = (192, 128)) -> SimConfig:
+    """A randomised rig: sensor, timing, motion and scene all drawn from `seed`."""
+    rng = np.random.default_rng(seed)
+    w, h = size
+    line_ns = int(rng.uniform(20_000, 80_000))
+    readout = (h - 1) * line_ns
+    exposure_ns = int(rng.uniform(200_000, 3_000_000))
+    fps = min(60.0, 0.9e9 / (readout + exposure_ns))
+    c_mean = rng.uniform(0.15, 0.35)
+    events = EventCameraConfig(
+        width=w, height=h, mirror="horizontal", scale=float(rng.uniform(0.95, 1.0)),
+        rotation_deg=float(rng.uniform(-1, 1)), offset_px=(float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2))),
+        c_pos=float(c_mean * rng.uniform(0.9, 1.1)), c_neg=float(c_mean * rng.uniform(0.9, 1.1)),
+        c_sigma=float(rng.uniform(0.0, 0.08 if noisy else 0.03)),
+        refractory_us=float(rng.uniform(0, 100)), background_hz=float(rng.uniform(0.5, 3.0) if noisy else 0.05))
+    rs = RSCameraConfig(width=w, height=h, fps=fps, line_time_ns=line_ns, exposure_ns=exposure_ns,
+                        read_noise_dn=float(rng.uniform(0.5, 3.0) if noisy else 0.8))
+    scene = SceneConfig(name=str(rng.choice(["pan", "pan", "objects", "blade"])), texture=str(rng.choice(textures)),
+                        speed=float(rng.uniform(100, 1500)))
+    return SimConfig(scene=scene, rs=rs, events=events, clock=ClockModel(drift_ppm=float(rng.uniform(-50, 50))),
+                     sync=SyncConfig(enabled=False), seed=seed)
+
+
+def _true_calibration(rig: SimRig) -> Calibration:
+    clock, rs = rig.config.clock, rig.config.rs
+    scale = 1 / (clock.ev_per_rs * 1000)
+    return Calibration(rs_size=(rs.width, rs.height), event_size=(rig.config.events.width, rig.config.events.height),
+                       homography_event_to_rs=np.linalg.inv(rig.event_from_rs), clock_scale=scale,
+                       clock_offset_us=-clock.ev_at_rs_zero * scale)
+
+
+def make_sample(config: SimConfig, *, frame: int = 2, targets: int = 3) -> Sample:
+    """Simulate up to `frame` and return it with its window's events and GS truth at random target times."""
+    rig = SimRig(config)
+    rng = np.random.default_rng([config.seed, 7])
+    duration = float(rig.frame_start_tau(frame + 1))
+    rs_frame = rig.render_frame(frame)
+    cd = np.concatenate([d.cd for d in decode_packets(rig.event_packets(duration))] or [np.zeros(0, EVENT_DTYPE)])
+    mapped = _true_calibration(rig).map_events(cd)
+    timing = RSTiming(rs_frame.exposure_start_ns / 1e3, rs_frame.line_time_ns / 1e3, rs_frame.exposure_ns / 1e3,
+                      rs_frame.height)
+    end = timing.t0_us + timing.window_us
+    mapped = mapped[(mapped["t"] >= timing.t0_us) & (mapped["t"] < end)]
+    target_us = np.sort(timing.t0_us + rng.uniform(0, 1, targets) * timing.window_us)
+    truth = np.stack([rig.gs_image(int(t * 1000)) for t in target_us]).astype(np.float32)
+    image = rs_frame.image.astype(np.float32) / 255.0
+    return Sample(rs=image, events=mapped, timing=timing, targets_us=target_us, truth=np.clip(truth, 0, 1))
+
+
+def crop_sample(sample: Sample, x0: int, y0: int, width: int, height: int, *, flip: bool = False) -> Sample:
+    """A window of the sample, with the crop's own readout timing (and optionally mirrored left-right)."""
+    t = sample.timing
+    ev = sample.events
+    keep = (ev["x"] >= x0) & (ev["x"] < x0 + width) & (ev["y"] >= y0) & (ev["y"] < y0 + height)
+    ev = ev[keep].copy()
+    ev["x"] -= x0
+    ev["y"] -= y0
+    rs = sample.rs[y0:y0 + height, x0:x0 + width]
+    truth = sample.truth[:, y0:y0 + height, x0:x0 + width]
+    if flip:
+        ev["x"] = (width - 1) - ev["x"]
+        rs, truth = rs[:, ::-1], truth[:, :, ::-1]
+    timing = dataclasses.replace(t, t0_us=t.t0_us + y0 * t.line_time_us, height=height)
+    return Sample(rs=np.ascontiguousarray(rs), events=ev, timing=timing, targets_us=sample.targets_us,
+                  truth=np.ascontiguousarray(truth))
+
+
+def write_split(out: Path, split: str, samples: int, *, per_shard: int = 50) -> list[Path]:
+    lo, hi, textures, noisy = SPLITS[split]
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for shard in range(0, samples, per_shard):
+        arrays = {}
+        for k in range(shard, min(samples, shard + per_shard)):
+            seed = lo + k
+            if seed >= hi:
+                raise ValueError(f"split {split} has only {hi - lo} seeds")
+            arrays.update(make_sample(random_config(seed, textures=textures, noisy=noisy)).to_arrays(f"{k}_"))
+        path = out / f"{split}-{shard // per_shard:04d}.npz"
+        np.savez_compressed(path, **arrays)
+        written.append(path)
+    return written
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description="write simulated samples for training or evaluation")
+    parser.add_argument("--split", choices=sorted(SPLITS), required=True)
+    parser.add_argument("--samples", type=int, required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    for path in write_split(args.out, args.split, args.samples):
+        print(path)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,45 @@
+"""Training samples from the simulator: truth and events line up, crops keep row timing, splits stay apart."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from inference.dataset import HELD_OUT_TEXTURES, SPLITS, TRAIN_TEXTURES, crop_sample, make_sample, random_config
+from inference.physics import physics_unroll
+
+
+def test_sample_events_and_truth_belong_to_the_frame_window():
+    s = make_sample(random_config(11, size=(96, 64)))
+    t = s.timing
+    assert s.rs.shape == (64, 96) and s.truth.shape == (3, 64, 96) and t.height == 64
+    assert len(s.events) > 100
+    assert s.events["t"].min() >= t.t0_us and s.events["t"].max() < t.t0_us + t.window_us
+    assert (s.targets_us >= t.t0_us).all() and (s.targets_us <= t.t0_us + t.window_us).all()
+    # The events carry the information the physics baseline needs: it gets closer to the truth.
+    out = physics_unroll((s.rs * 255).astype(np.uint8), s.events, t, s.targets_us[:1])[0] / 255.0
+    assert np.mean((out - s.truth[0]) ** 2) < np.mean((s.rs - s.truth[0]) ** 2)
+
+
+def test_crop_recomputes_the_rows_times():
+    s = make_sample(random_config(12, size=(96, 64)))
+    c = crop_sample(s, x0=10, y0=20, width=48, height=32)
+    assert c.timing.t0_us == s.timing.t0_us + 20 * s.timing.line_time_us
+    np.testing.assert_allclose(c.timing.row_mid_us(), s.timing.row_mid_us()[20:52])
+    np.testing.assert_array_equal(c.rs, s.rs[20:52, 10:58])
+    assert c.events["x"].max() < 48 and c.events["y"].max() < 32
+    inside = (s.events["x"] >= 10) & (s.events["x"] < 58) & (s.events["y"] >= 20) & (s.events["y"] < 52)
+    assert len(c.events) == int(inside.sum())
+    f = crop_sample(s, x0=10, y0=20, width=48, height=32, flip=True)
+    np.testing.assert_array_equal(f.rs, c.rs[:, ::-1])
+    np.testing.assert_array_equal(np.sort(f.events["x"]), np.sort(47 - c.events["x"]))
+
+
+def test_same_seed_same_sample_and_held_out_splits_are_disjoint():
+    a, b = make_sample(random_config(5, size=(64, 48))), make_sample(random_config(5, size=(64, 48)))
+    np.testing.assert_array_equal(a.rs, b.rs)
+    np.testing.assert_array_equal(a.events, b.events)
+    assert not set(HELD_OUT_TEXTURES) & set(TRAIN_TEXTURES)
+    ranges = sorted((lo, hi) for lo, hi, _, _ in SPLITS.values())
+    assert all(hi <= lo2 for (_, hi), (lo2, _) in zip(ranges, ranges[1:], strict=False))
+    noisy = random_config(SPLITS["test-noisy"][0], textures=HELD_OUT_TEXTURES, noisy=True)
+    assert noisy.scene.texture in HELD_OUT_TEXTURES and noisy.events.background_hz >= 0.5
