@@ -92,6 +92,12 @@ class EvUnroll(nn.Module):
 
     def _flow_branch(self, rs: torch.Tensor, split: torch.Tensor, tmap: torch.Tensor,
                      target: torch.Tensor) -> torch.Tensor:
+        return self.flow_branch(rs, split, tmap, target)[0]
+
+    @torch.jit.export
+    def flow_branch(self, rs: torch.Tensor, split: torch.Tensor, tmap: torch.Tensor,
+                    target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(flow-based GS image, the GS-to-RS flow it used (B, 2, H, W)); training regularises the flow."""
         flows = self.flow_net(split)
         to_start, to_end = flows[:, :2], flows[:, 2:]
         row_time = tmap[:, :1]  # normalised time of each row
@@ -105,7 +111,8 @@ class EvUnroll(nn.Module):
         before = (row_time < t).to(rs.dtype)
         flow = before * flow_a + (1.0 - before) * flow_b
         delta = self.flow_refine(torch.cat([warp_a, warp_b, flow_a, flow_b, rs, tmap], dim=1))
-        return backward_warp(rs, flow + delta)
+        final = flow + delta
+        return backward_warp(rs, final), final
 
     def _synthesis_branch(self, rs: torch.Tensor, feats: torch.Tensor, tmap: torch.Tensor,
                           target: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,198 @@
+"""Train the EvUnroll network on simulated samples: `python -m inference.train --data DIR --out RUN`.
+
+Staged as in the paper: the flow and synthesis branches are trained on their own outputs, then the
+refine module with them frozen, then (optionally) everything together. The loss is Charbonnier
+plus an image-gradient term (no pretrained perceptual network is available offline, so gradients
+stand in for it), plus total variation on the flow for the flow branch. Seeded and resumable:
+`RUN/checkpoint.pt` holds the weights, optimiser, stage and step; `RUN/loss.png` plots the curves.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from inference.dataset import Sample, crop_sample
+from inference.network import EvUnroll, EvUnrollConfig
+from inference.representations import RSTiming, row_aligned_stack, split_stack, time_map, voxel_stack
+
+__all__ = ["STAGES", "TrainConfig", "load_samples", "make_batch", "train"]
+
+STAGES = ("flow", "synthesis", "refine", "joint")
+_TRAINS = {"flow": ("deblur", "flow_net", "flow_refine"), "synthesis": ("deblur", "encoder", "lstm_forward",
+           "lstm_backward", "attention", "fusion"), "refine": ("refine",), "joint": None}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps_per_stage: tuple[int, int, int, int] = (3000, 3000, 2000, 1000)
+    batch: int = 8
+    crop: int = 64
+    lr: float = 3e-4
+    seed: int = 0
+    width: int = 12
+    depth: int = 3
+    checkpoint_every: int = 200
+
+
+def load_samples(folder: Path) -> list[Sample]:
+    """Every sample in the .npz shards written by `inference.dataset`."""
+    samples = []
+    for shard in sorted(Path(folder).glob("*.npz")):
+        data = np.load(shard)
+        keys = sorted({k.split("_", 1)[0] for k in data.files}, key=int)
+        for k in keys:
+            t = data[f"{k}_timing"]
+            samples.append(Sample(rs=data[f"{k}_rs"], events=data[f"{k}_events"],
+                                  timing=RSTiming(float(t[0]), float(t[1]), float(t[2]), int(t[3])),
+                                  targets_us=data[f"{k}_targets"], truth=data[f"{k}_truth"]))
+    if not samples:
+        raise FileNotFoundError(f"{folder}: no .npz samples (write them with python -m inference.dataset)")
+    return samples
+
+
+def sample_tensors(sample: Sample, target_index: int) -> tuple[torch.Tensor, ...]:
+    """Network inputs and truth for one sample and one of its target times, each (1, C, H, W)."""
+    w = sample.rs.shape[1]
+    t = sample.timing
+    target = float(sample.targets_us[target_index])
+    as_t = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32))[None]  # noqa: E731
+    return (as_t(sample.rs[None]), as_t(voxel_stack(sample.events, t, w)), as_t(row_aligned_stack(sample.events, t, w)),
+            as_t(split_stack(sample.events, t, w, target)), as_t(time_map(t, w, target)),
+            torch.tensor([(target - t.t0_us) / t.window_us], dtype=torch.float32),
+            as_t(sample.truth[target_index][None]))
+
+
+def make_batch(samples: list[Sample], rng: np.random.Generator, size: int, crop: int) -> tuple[torch.Tensor, ...]:
+    """Random `crop`-wide strips of full height, randomly mirrored.
+
+    Full height keeps every target time inside the strip's readout window (a shorter crop has a
+    shorter window, which the frame's target times would fall outside of).
+    """
+    items = []
+    for _ in range(size):
+        s = samples[int(rng.integers(len(samples)))]
+        h, w = s.rs.shape
+        c = crop_sample(s, int(rng.integers(0, w - crop + 1)), 0, crop, h, flip=bool(rng.integers(2)))
+        items.append(sample_tensors(c, int(rng.integers(len(c.targets_us)))))
+    return tuple(torch.cat(parts) for parts in zip(*items, strict=True))
+
+
+def charbonnier(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return torch.sqrt((a - b) ** 2 + 1e-6).mean()
+
+
+def gradient_loss(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    def grads(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return x[..., :, 1:] - x[..., :, :-1], x[..., 1:, :] - x[..., :-1, :]
+
+    (ax, ay), (bx, by) = grads(a), grads(b)
+    return (ax - bx).abs().mean() + (ay - by).abs().mean()
+
+
+def total_variation(flow: torch.Tensor) -> torch.Tensor:
+    return (flow[..., :, 1:] - flow[..., :, :-1]).abs().mean() + (flow[..., 1:, :] - flow[..., :-1, :]).abs().mean()
+
+
+def stage_loss(model: EvUnroll, stage: str, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
+    rs, stack, row_stack, split, tmap, target, truth = batch
+    base, feats = model.prepare(rs, stack, row_stack)
+    if stage == "flow":
+        image, flow = model.flow_branch(base, split, tmap, target)
+        return charbonnier(image, truth) + 0.5 * gradient_loss(image, truth) + 0.01 * total_variation(flow)
+    if stage == "synthesis":
+        image = model._synthesis_branch(base, feats, tmap, target)
+    else:
+        image, _, _ = model.at_time(base, feats, split, tmap, target)
+    return charbonnier(image, truth) + 0.5 * gradient_loss(image, truth)
+
+
+def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=print) -> Path:  # noqa: B008
+    """Run (or resume) the staged training; returns the checkpoint path."""
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint = out / "checkpoint.pt"
+    torch.manual_seed(config.seed)
+    model = EvUnroll(EvUnrollConfig(width=config.width, depth=config.depth))
+    state = {"stage": 0, "step": 0, "history": []}
+    saved = torch.load(checkpoint, weights_only=False) if checkpoint.exists() else None  # our own file only
+    if saved is not None:
+        model.load_state_dict(saved["model"])
+        state = saved["state"]
+    samples = load_samples(data)
+    while state["stage"] < len(STAGES):
+        stage = STAGES[state["stage"]]
+        names = _TRAINS[stage]
+        for name, module in model.named_children():
+            module.requires_grad_(names is None or name in names)
+        params = [p for p in model.parameters() if p.requires_grad]
+        optimiser = torch.optim.Adam(params, lr=config.lr if stage != "joint" else config.lr / 3)
+        if saved is not None and saved["state"]["stage"] == state["stage"] and "optimiser" in saved:
+            optimiser.load_state_dict(saved["optimiser"])
+        saved = None
+        steps = config.steps_per_stage[state["stage"]]
+        while state["step"] < steps:
+            rng = np.random.default_rng([config.seed, state["stage"], state["step"]])  # resumable batches
+            loss = stage_loss(model, stage, make_batch(samples, rng, config.batch, config.crop))
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            state["step"] += 1
+            state["history"].append([stage, state["step"], float(loss.detach())])
+            if state["step"] % config.checkpoint_every == 0 or state["step"] == steps:
+                _save(checkpoint, model, optimiser, state, config)
+                log(f"{stage} step {state['step']}/{steps} loss {float(loss.detach()):.4f}")
+        state["stage"] += 1
+        state["step"] = 0
+        _save(checkpoint, model, optimiser, state, config)
+    _plot(state["history"], out / "loss.png")
+    return checkpoint
+
+
+def _save(path: Path, model, optimiser, state: dict, config: TrainConfig) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": model.state_dict(), "optimiser": optimiser.state_dict(), "state": state,
+                "config": config.__dict__, "network": model.config_dict}, tmp)
+    tmp.replace(path)
+
+
+def _plot(history: list, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for stage in STAGES:
+        losses = [h[2] for h in history if h[0] == stage]
+        if losses:
+            ax.plot(np.convolve(losses, np.ones(min(20, len(losses))) / min(20, len(losses)), mode="valid"),
+                    label=stage)
+    ax.set(xlabel="step within stage", ylabel="loss (smoothed)", yscale="log", title="EvUnroll training")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, required=True, help="folder of training .npz shards")
+    parser.add_argument("--out", type=Path, required=True, help="run folder (resumed if it has a checkpoint)")
+    parser.add_argument("--steps", type=int, nargs=4, help="steps for the flow, synthesis, refine, joint stages")
+    parser.add_argument("--width", type=int, default=12)
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    config = TrainConfig(width=args.width, batch=args.batch, seed=args.seed,
+                         **({"steps_per_stage": tuple(args.steps)} if args.steps else {}))
+    path = train(args.data, args.out, config)
+    print(json.dumps({"checkpoint": str(path)}))
+
+
+if __name__ == "__main__":
+    main()
