@@ -39,3 +39,44 @@ def test_flow_stage_loss_decreases(tmp_path):
     history = torch.load(train(data, run, config, log=lambda s: None), weights_only=False)["state"]["history"]
     losses = [h[2] for h in history]
     assert np.mean(losses[-10:]) < np.mean(losses[:10])
+
+
+def test_export_then_unroller_on_any_size(tmp_path):
+    import json
+
+    from drivers.events import EVENT_DTYPE
+    from inference.export import export_checkpoint
+    from inference.unroller import Unroller
+
+    data, run = tmp_path / "data", tmp_path / "run"
+    write_split(data, "train", 1)
+    config = TrainConfig(steps_per_stage=(1, 1, 1, 0), batch=1, crop=32, width=4, depth=2, checkpoint_every=1)
+    model_file = export_checkpoint(train(data, run, config, log=lambda s: None), tmp_path / "m.pt")
+    card = json.loads(model_file.with_suffix(".card.json").read_text())
+    import hashlib
+
+    assert card["sha256"] == hashlib.sha256(model_file.read_bytes()).hexdigest()
+    assert card["architecture"]["width"] == 4 and card["training"]["steps"] == 3
+    unroller = Unroller.load(model_file)
+    cd = np.zeros(50, EVENT_DTYPE)
+    rng = np.random.default_rng(0)
+    cd["x"], cd["y"], cd["p"] = rng.integers(0, 37, 50), rng.integers(0, 23, 50), rng.integers(0, 2, 50)
+    cd["t"] = np.sort(rng.integers(1000, 1000 + 22 * 10 + 100, 50))
+    for image in (rng.integers(0, 255, (23, 37), dtype=np.uint8), rng.integers(0, 255, (23, 37, 3), dtype=np.uint8)):
+        frames = unroller.correct(image, cd, t0_us=1000, line_time_us=10, exposure_us=100,
+                                  target_times_us=[1000, 1100, 1320])
+        assert len(frames) == 3 and all(f.shape == image.shape and f.dtype == np.uint8 for f in frames)
+
+
+def test_unroller_refuses_bad_model_files(tmp_path):
+    import pytest
+
+    from inference.unroller import Unroller
+    from rig.errors import ModelError
+
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a model")
+    with pytest.raises(ModelError, match="not a loadable TorchScript"):
+        Unroller.load(bad)
+    with pytest.raises(ModelError, match="no such file"):
+        Unroller.load(tmp_path / "absent.pt")
