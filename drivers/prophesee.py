@@ -47,8 +47,9 @@ class PropheseeEventSource(Backend):
     def open(self) -> None:
         device = self._hal.DeviceDiscovery.open(self.serial or "")
         if device is None:
+            boards = _usb_summary()
             raise DeviceError(f"no Prophesee camera{' with serial ' + self.serial if self.serial else ''} could "
-                              f"be opened{'; found on USB: ' + _usb_summary() if _usb_summary() else ''}")
+                              f"be opened{'; found on USB: ' + boards if boards else ''}")
         trigger = device.get_i_trigger_in()
         if trigger is None:
             raise DeviceError("this Prophesee camera has no Trigger In: time sync needs it")

@@ -51,11 +51,6 @@ class StreamDecoder:
         """Bytes of an incomplete word held back until the next chunk."""
         return len(self._tail)
 
-    @property
-    def started(self) -> bool:
-        """True once the first TIME_HIGH has been seen (nothing is decoded before it)."""
-        return bool(self._state[0])
-
     def decode(self, chunk: bytes | bytearray | memoryview) -> tuple[np.ndarray, np.ndarray]:
         """Decode the next bytes of the stream.
 

@@ -16,7 +16,7 @@ from rig.errors import RigError
 
 __all__ = ["main"]
 
-EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
+EXIT_ERROR = 1
 
 
 def _print_warning(message, category, filename, lineno, file=None, line=None) -> None:
@@ -24,8 +24,8 @@ def _print_warning(message, category, filename, lineno, file=None, line=None) ->
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    raise RigError("rig demo is not built yet: it arrives with the simulator, recording, calibration and "
-                   "correction issues; `make test` runs what exists today")
+    raise RigError("rig demo is not built yet: it needs a trained EvUnroll model and the correction pipeline; "
+                   "`make test` runs what exists today")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,9 +57,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     run: Callable[[argparse.Namespace], int] = args.run
     try:
         return run(args)
-    except RigError as error:
-        print(f"rig: error: {error}", file=sys.stderr)
-    except (OSError, ValueError) as error:
+    except (RigError, OSError, ValueError) as error:
         print(f"rig: error: {error}", file=sys.stderr)
     except KeyboardInterrupt:
         print("rig: interrupted", file=sys.stderr)
