@@ -49,11 +49,12 @@ class Sample:
     timing: RSTiming
     targets_us: np.ndarray  # (K,)
     truth: np.ndarray  # (K, H, W) float32 in [0, 1]
+    contrast: float = 0.25  # the sensor's mean contrast threshold (what a physics baseline told the sensor gets)
 
     def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
         t = self.timing
         return {f"{prefix}rs": self.rs, f"{prefix}events": self.events, f"{prefix}targets": self.targets_us,
-                f"{prefix}truth": self.truth,
+                f"{prefix}truth": self.truth, f"{prefix}contrast": np.float64(self.contrast),
                 f"{prefix}timing": np.array([t.t0_us, t.line_time_us, t.exposure_us, t.height], np.float64)}
 
 
@@ -104,7 +105,9 @@ def make_sample(config: SimConfig, *, frame: int = 2, targets: int = 3) -> Sampl
     target_us = np.sort(timing.t0_us + rng.uniform(0, 1, targets) * timing.window_us)
     truth = np.stack([rig.gs_image(int(t * 1000)) for t in target_us]).astype(np.float32)
     image = rs_frame.image.astype(np.float32) / 255.0
-    return Sample(rs=image, events=mapped, timing=timing, targets_us=target_us, truth=np.clip(truth, 0, 1))
+    contrast = (config.events.c_pos + config.events.c_neg) / 2
+    return Sample(rs=image, events=mapped, timing=timing, targets_us=target_us, truth=np.clip(truth, 0, 1),
+                  contrast=float(contrast))
 
 
 def crop_sample(sample: Sample, x0: int, y0: int, width: int, height: int, *, flip: bool = False) -> Sample:
@@ -122,21 +125,23 @@ def crop_sample(sample: Sample, x0: int, y0: int, width: int, height: int, *, fl
         rs, truth = rs[:, ::-1], truth[:, :, ::-1]
     timing = dataclasses.replace(t, t0_us=t.t0_us + y0 * t.line_time_us, height=height)
     return Sample(rs=np.ascontiguousarray(rs), events=ev, timing=timing, targets_us=sample.targets_us,
-                  truth=np.ascontiguousarray(truth))
+                  truth=np.ascontiguousarray(truth), contrast=sample.contrast)
 
 
-def write_split(out: Path, split: str, samples: int, *, per_shard: int = 50) -> list[Path]:
+def write_split(out: Path, split: str, samples: int, *, first: int = 0, per_shard: int = 50) -> list[Path]:
+    """Samples first .. first + samples - 1 of `split`, in shards of `per_shard` (same index, same sample)."""
     lo, hi, textures, noisy = SPLITS[split]
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    for shard in range(0, samples, per_shard):
+    end = first + samples
+    for shard in range(first, end, per_shard):
         arrays = {}
-        for k in range(shard, min(samples, shard + per_shard)):
+        for k in range(shard, min(end, shard + per_shard)):
             seed = lo + k
             if seed >= hi:
                 raise ValueError(f"split {split} has only {hi - lo} seeds")
             arrays.update(make_sample(random_config(seed, textures=textures, noisy=noisy)).to_arrays(f"{k}_"))
-        path = out / f"{split}-{shard // per_shard:04d}.npz"
+        path = out / f"{split}-{shard:06d}.npz"
         np.savez_compressed(path, **arrays)
         written.append(path)
     return written
@@ -147,8 +152,9 @@ def main() -> None:
     parser.add_argument("--split", choices=sorted(SPLITS), required=True)
     parser.add_argument("--samples", type=int, required=True)
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--first", type=int, default=0, help="index of the first sample (to write a split in parts)")
     args = parser.parse_args()
-    for path in write_split(args.out, args.split, args.samples):
+    for path in write_split(args.out, args.split, args.samples, first=args.first):
         print(path)
 
 

@@ -5,14 +5,18 @@ Inputs for one RS frame and one target time t_s (all (B, C, H, W), events alread
 * `stack`: 16-bin polarity stack over the RS window (per-frame, independent of t_s);
 * `row_stack`: 16 bins aligned to each row's own exposure (per-frame; for the optional deblur);
 * `split`: 8 bins over [0, t_s] and 8 over [t_s, T];
-* `tmap`: each row's normalised mid-exposure time, and that minus t_s.
+* `tmap`: each row's normalised mid-exposure time, and that minus t_s;
+* `integral`: (B, 1, H, W) sum of polarities from each row's own time to t_s (negative before it).
 
 Flow branch: a U-Net on the split stack predicts the flow from t_s to the window's start and end;
 scaled by each row's time offset (constant velocity), each back-warps the RS image; a second U-Net
 refines the GS-to-RS flow from the two warps, their flows, the RS image and the time map.
-Synthesis branch: a per-bin event encoder (cached per frame), a bidirectional ConvLSTM split at
-t_s, an attention block conditioned on the image and time map, and a fusion U-Net predicting a
-log-intensity residual: the synthesis image, which restores what the flow cannot (occlusions).
+Synthesis branch: a per-bin event encoder and a bidirectional ConvLSTM at quarter resolution, an
+attention block conditioned on the image and time map, and a fusion U-Net predicting a log-intensity
+residual on top of Eq. 4 (log I_RS + C * `integral`, the signed event sum from each row's time to
+t_s, with C learned): the synthesis image, which restores what the flow cannot (occlusions).
+The LSTM's state after every prefix of bins (forward) and every suffix (backward) does not depend
+on t_s, so `prepare` computes them once per frame and `at_time` only picks the split at t_s.
 Refine: an attention U-Net gives a mask m and a residual r: I = m * I_flow + (1 - m) * I_syn + r.
 """
 
@@ -36,7 +40,7 @@ class EvUnrollConfig:
     """Network size: the public design is width 32, depth 3 (~27 M parameters); ours defaults small."""
 
     channels: int = 1
-    width: int = 12
+    width: int = 8
     depth: int = 3
     bins: int = 16
     deblur: bool = True
@@ -53,13 +57,15 @@ class EvUnroll(nn.Module):
         self.deblur = UNet(c + n, c, w, d)
         self.flow_net = UNet(n, 4, w, d)
         self.flow_refine = UNet(2 * c + 4 + c + 2, 2, w, d)
-        self.encoder = nn.Sequential(nn.Conv2d(1, w, 3, padding=1), nn.LeakyReLU(0.1, inplace=True),
-                                     nn.Conv2d(w, w, 3, padding=1), nn.LeakyReLU(0.1, inplace=True))
+        # Two stride-2 convolutions: the recurrent part runs at quarter resolution, where it is cheap.
+        self.encoder = nn.Sequential(nn.Conv2d(1, w, 3, stride=2, padding=1), nn.LeakyReLU(0.1, inplace=True),
+                                     nn.Conv2d(w, w, 3, stride=2, padding=1), nn.LeakyReLU(0.1, inplace=True))
         self.lstm_forward = ConvLSTMCell(w, w)
         self.lstm_backward = ConvLSTMCell(w, w)
         self.attention = ChannelAttention(2 * w, c + 2)
-        self.fusion = UNet(2 * w + c + 2, c, w, d)
-        self.refine = UNet(3 * c + 2, c + 1, w, d)
+        self.fusion = UNet(2 * w + c + 3, c, w, d)
+        self.contrast = nn.Parameter(torch.tensor(0.25))  # Eq. 4's C, learned
+        self.refine = UNet(3 * c + 3, c + 1, w, d)
         self.log_eps = _LOG_EPS
         self.config_dict = {"channels": c, "width": w, "depth": d, "bins": n, "deblur": int(config.deblur)}
 
@@ -67,32 +73,49 @@ class EvUnroll(nn.Module):
     @torch.jit.export
     def prepare(self, rs: torch.Tensor, stack: torch.Tensor, row_stack: torch.Tensor) -> tuple[torch.Tensor,
                                                                                               torch.Tensor]:
-        """(RS image after deblurring (B, C, H, W), per-bin event features (B, bins, F, H, W))."""
+        """(RS image after deblurring (B, C, H, W), LSTM memory (B, 2 * (bins + 1), F, H/4, W/4)).
+
+        Memory index k < bins + 1 is the forward state after bins 0..k-1; index bins + 1 + k the
+        backward state after bins bins-1..k. H and W must be multiples of 4 (`forward` pads).
+        """
         if self.use_deblur:
             rs = torch.clamp(rs + self.deblur(torch.cat([rs, row_stack], dim=1)), 0.0, 1.0)
         b, n, h, w = stack.shape
         feats = self.encoder(stack.reshape(b * n, 1, h, w))
-        return rs, feats.reshape(b, n, feats.shape[1], h, w)
+        feats = feats.reshape(b, n, feats.shape[1], feats.shape[2], feats.shape[3])
+        zero = torch.zeros_like(feats[:, 0])
+        hf, cf = zero, zero
+        forward_states = [hf]
+        for k in range(n):
+            hf, cf = self.lstm_forward(feats[:, k], hf, cf)
+            forward_states.append(hf)
+        hb, cb = zero, zero
+        backward_states = [hb]
+        for k in range(n - 1, -1, -1):
+            hb, cb = self.lstm_backward(feats[:, k], hb, cb)
+            backward_states.append(hb)
+        backward_states.reverse()  # index k: after bins n-1..k (index n: nothing yet)
+        return rs, torch.stack(forward_states + backward_states, dim=1)
 
     # --- per target time ---------------------------------------------------------------------------
     @torch.jit.export
-    def at_time(self, rs: torch.Tensor, feats: torch.Tensor, split: torch.Tensor, tmap: torch.Tensor,
-                target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def at_time(self, rs: torch.Tensor, memory: torch.Tensor, split: torch.Tensor, tmap: torch.Tensor,
+                integral: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(full output, flow-branch image, synthesis-branch image), each (B, C, H, W) in [0, 1].
 
         `target`: (B,) normalised target time t_s in [0, 1].
         """
-        i_flow = self._flow_branch(rs, split, tmap, target)
-        i_syn = self._synthesis_branch(rs, feats, tmap, target)
-        out = self.refine(torch.cat([i_flow, i_syn, rs, tmap], dim=1))
-        mask = torch.sigmoid(out[:, :1])
-        residual = out[:, 1:]
-        full = mask * i_flow + (1.0 - mask) * i_syn + residual
-        return torch.clamp(full, 0.0, 1.0), i_flow, i_syn
+        i_flow = self.flow_branch(rs, split, tmap, target)[0]
+        i_syn = self.synthesis_branch(rs, memory, tmap, integral, target)
+        return self.combine(i_flow, i_syn, rs, tmap, integral), i_flow, i_syn
 
-    def _flow_branch(self, rs: torch.Tensor, split: torch.Tensor, tmap: torch.Tensor,
-                     target: torch.Tensor) -> torch.Tensor:
-        return self.flow_branch(rs, split, tmap, target)[0]
+    @torch.jit.export
+    def combine(self, i_flow: torch.Tensor, i_syn: torch.Tensor, rs: torch.Tensor, tmap: torch.Tensor,
+                integral: torch.Tensor) -> torch.Tensor:
+        """The refine module: I = m * I_flow + (1 - m) * I_syn + r, in [0, 1]."""
+        out = self.refine(torch.cat([i_flow, i_syn, rs, tmap, integral], dim=1))
+        mask = torch.sigmoid(out[:, :1])
+        return torch.clamp(mask * i_flow + (1.0 - mask) * i_syn + out[:, 1:], 0.0, 1.0)
 
     @torch.jit.export
     def flow_branch(self, rs: torch.Tensor, split: torch.Tensor, tmap: torch.Tensor,
@@ -114,31 +137,29 @@ class EvUnroll(nn.Module):
         final = flow + delta
         return backward_warp(rs, final), final
 
-    def _synthesis_branch(self, rs: torch.Tensor, feats: torch.Tensor, tmap: torch.Tensor,
-                          target: torch.Tensor) -> torch.Tensor:
-        b, n, f, h, w = feats.shape
-        split_bin = torch.clamp((target * n).round().long(), 0, n)  # bins before t_s go forward, after backward
-        zero = torch.zeros(b, f, h, w, dtype=feats.dtype, device=feats.device)
-        hf, cf = zero, zero
-        hb, cb = zero, zero
-        for k in range(n):
-            keep = (k < split_bin).to(feats.dtype).view(b, 1, 1, 1)
-            h_new, c_new = self.lstm_forward(feats[:, k], hf, cf)
-            hf, cf = keep * h_new + (1.0 - keep) * hf, keep * c_new + (1.0 - keep) * cf
-        for k in range(n - 1, -1, -1):
-            keep = (k >= split_bin).to(feats.dtype).view(b, 1, 1, 1)
-            h_new, c_new = self.lstm_backward(feats[:, k], hb, cb)
-            hb, cb = keep * h_new + (1.0 - keep) * hb, keep * c_new + (1.0 - keep) * cb
-        guide = torch.cat([rs, tmap], dim=1)
-        fused = self.attention(torch.cat([hf, hb], dim=1), guide)
-        log_residual = self.fusion(torch.cat([fused, rs, tmap], dim=1))
+    @torch.jit.export
+    def synthesis_branch(self, rs: torch.Tensor, memory: torch.Tensor, tmap: torch.Tensor, integral: torch.Tensor,
+                         target: torch.Tensor) -> torch.Tensor:
+        n = self.bins
+        b = memory.shape[0]
+        # Bins before t_s feed the forward LSTM, the rest the backward one: pick each item's states.
+        split_bin = torch.clamp((target * n).round().long(), 0, n)
+        items = torch.arange(b, device=memory.device)
+        hf = memory[items, split_bin]
+        hb = memory[items, n + 1 + split_bin]
+        h, w = rs.shape[2], rs.shape[3]
+        small = F.interpolate(torch.cat([rs, tmap], dim=1), size=(hf.shape[2], hf.shape[3]), mode="area")
+        fused = self.attention(torch.cat([hf, hb], dim=1), small)
+        fused = F.interpolate(fused, size=(h, w), mode="bilinear", align_corners=False)
+        log_residual = self.fusion(torch.cat([fused, rs, tmap, integral], dim=1))
         eps = self.log_eps
-        return torch.clamp(torch.exp(torch.log(rs + eps) + log_residual) - eps, 0.0, 1.0)
+        log_gs = torch.log(rs + eps) + self.contrast * integral + log_residual
+        return torch.clamp(torch.exp(log_gs) - eps, 0.0, 1.0)
 
     def forward(self, rs: torch.Tensor, stack: torch.Tensor, row_stack: torch.Tensor, split: torch.Tensor,
-                tmap: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+                tmap: torch.Tensor, integral: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """One target time per batch item: (B, C, H, W) in [0, 1]; H and W padded to 2**depth inside."""
-        multiple = 1 << self.depth
+        multiple = max(1 << self.depth, 4)
         h, w = rs.shape[2], rs.shape[3]
         ph, pw = (multiple - h % multiple) % multiple, (multiple - w % multiple) % multiple
         if ph > 0 or pw > 0:
@@ -148,6 +169,7 @@ class EvUnroll(nn.Module):
             row_stack = F.pad(row_stack, pad, mode="replicate")
             split = F.pad(split, pad, mode="replicate")
             tmap = F.pad(tmap, pad, mode="replicate")
-        base, feats = self.prepare(rs, stack, row_stack)
-        out, _, _ = self.at_time(base, feats, split, tmap, target)
+            integral = F.pad(integral, pad, mode="replicate")
+        base, memory = self.prepare(rs, stack, row_stack)
+        out, _, _ = self.at_time(base, memory, split, tmap, integral, target)
         return out[:, :, :h, :w]

@@ -19,23 +19,24 @@ import torch
 
 from inference.dataset import Sample, crop_sample
 from inference.network import EvUnroll, EvUnrollConfig
+from inference.physics import signed_event_sum
 from inference.representations import RSTiming, row_aligned_stack, split_stack, time_map, voxel_stack
 
 __all__ = ["STAGES", "TrainConfig", "load_samples", "make_batch", "train"]
 
 STAGES = ("flow", "synthesis", "refine", "joint")
 _TRAINS = {"flow": ("deblur", "flow_net", "flow_refine"), "synthesis": ("deblur", "encoder", "lstm_forward",
-           "lstm_backward", "attention", "fusion"), "refine": ("refine",), "joint": None}
+           "lstm_backward", "attention", "fusion", "contrast"), "refine": ("refine",), "joint": None}
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    steps_per_stage: tuple[int, int, int, int] = (3000, 3000, 2000, 1000)
+    steps_per_stage: tuple[int, int, int, int] = (1500, 1500, 800, 300)
     batch: int = 8
     crop: int = 64
-    lr: float = 3e-4
+    lr: float = 1e-3
     seed: int = 0
-    width: int = 12
+    width: int = 8
     depth: int = 3
     checkpoint_every: int = 200
 
@@ -50,7 +51,8 @@ def load_samples(folder: Path) -> list[Sample]:
             t = data[f"{k}_timing"]
             samples.append(Sample(rs=data[f"{k}_rs"], events=data[f"{k}_events"],
                                   timing=RSTiming(float(t[0]), float(t[1]), float(t[2]), int(t[3])),
-                                  targets_us=data[f"{k}_targets"], truth=data[f"{k}_truth"]))
+                                  targets_us=data[f"{k}_targets"], truth=data[f"{k}_truth"],
+                                  **({"contrast": float(data[f"{k}_contrast"])} if f"{k}_contrast" in data else {})))
     if not samples:
         raise FileNotFoundError(f"{folder}: no .npz samples (write them with python -m inference.dataset)")
     return samples
@@ -64,7 +66,7 @@ def sample_tensors(sample: Sample, target_index: int) -> tuple[torch.Tensor, ...
     as_t = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32))[None]  # noqa: E731
     return (as_t(sample.rs[None]), as_t(voxel_stack(sample.events, t, w)), as_t(row_aligned_stack(sample.events, t, w)),
             as_t(split_stack(sample.events, t, w, target)), as_t(time_map(t, w, target)),
-            torch.tensor([(target - t.t0_us) / t.window_us], dtype=torch.float32),
+            as_t(signed_event_sum(sample.events, t, w, target)[None]), torch.tensor([(target - t.t0_us) / t.window_us], dtype=torch.float32),
             as_t(sample.truth[target_index][None]))
 
 
@@ -100,15 +102,24 @@ def total_variation(flow: torch.Tensor) -> torch.Tensor:
 
 
 def stage_loss(model: EvUnroll, stage: str, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
-    rs, stack, row_stack, split, tmap, target, truth = batch
-    base, feats = model.prepare(rs, stack, row_stack)
+    rs, stack, row_stack, split, tmap, integral, target, truth = batch
+    if stage == "refine":
+        with torch.no_grad():
+            base, memory = model.prepare(rs, stack, row_stack)
+    else:
+        base, memory = model.prepare(rs, stack, row_stack)
     if stage == "flow":
         image, flow = model.flow_branch(base, split, tmap, target)
         return charbonnier(image, truth) + 0.5 * gradient_loss(image, truth) + 0.01 * total_variation(flow)
     if stage == "synthesis":
-        image = model._synthesis_branch(base, feats, tmap, target)
+        image = model.synthesis_branch(base, memory, tmap, integral, target)
+    elif stage == "refine":  # the branches are frozen: run them without building their graphs
+        with torch.no_grad():
+            i_flow = model.flow_branch(base, split, tmap, target)[0]
+            i_syn = model.synthesis_branch(base, memory, tmap, integral, target)
+        image = model.combine(i_flow, i_syn, base, tmap, integral)
     else:
-        image, _, _ = model.at_time(base, feats, split, tmap, target)
+        image, _, _ = model.at_time(base, memory, split, tmap, integral, target)
     return charbonnier(image, truth) + 0.5 * gradient_loss(image, truth)
 
 
@@ -127,16 +138,19 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
     while state["stage"] < len(STAGES):
         stage = STAGES[state["stage"]]
         names = _TRAINS[stage]
-        for name, module in model.named_children():
-            module.requires_grad_(names is None or name in names)
+        for name, param in model.named_parameters():
+            param.requires_grad_(names is None or name.split(".")[0] in names)
         params = [p for p in model.parameters() if p.requires_grad]
-        optimiser = torch.optim.Adam(params, lr=config.lr if stage != "joint" else config.lr / 3)
+        base_lr = config.lr if stage != "joint" else config.lr / 3
+        optimiser = torch.optim.Adam(params, lr=base_lr)
         if saved is not None and saved["state"]["stage"] == state["stage"] and "optimiser" in saved:
             optimiser.load_state_dict(saved["optimiser"])
         saved = None
         steps = config.steps_per_stage[state["stage"]]
         while state["step"] < steps:
             rng = np.random.default_rng([config.seed, state["stage"], state["step"]])  # resumable batches
+            for group in optimiser.param_groups:  # linear decay to a tenth within each stage
+                group["lr"] = base_lr * (1.0 - 0.9 * state["step"] / max(steps, 1))
             loss = stage_loss(model, stage, make_batch(samples, rng, config.batch, config.crop))
             optimiser.zero_grad()
             loss.backward()
@@ -184,11 +198,12 @@ def main() -> None:
     parser.add_argument("--data", type=Path, required=True, help="folder of training .npz shards")
     parser.add_argument("--out", type=Path, required=True, help="run folder (resumed if it has a checkpoint)")
     parser.add_argument("--steps", type=int, nargs=4, help="steps for the flow, synthesis, refine, joint stages")
-    parser.add_argument("--width", type=int, default=12)
+    parser.add_argument("--width", type=int, default=TrainConfig.width)
+    parser.add_argument("--lr", type=float, default=TrainConfig.lr)
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    config = TrainConfig(width=args.width, batch=args.batch, seed=args.seed,
+    config = TrainConfig(width=args.width, batch=args.batch, seed=args.seed, lr=args.lr,
                          **({"steps_per_stage": tuple(args.steps)} if args.steps else {}))
     path = train(args.data, args.out, config)
     print(json.dumps({"checkpoint": str(path)}))

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from inference.physics import signed_event_sum
 from inference.representations import RSTiming, row_aligned_stack, split_stack, time_map, voxel_stack
 from rig.errors import ModelError
 
@@ -73,7 +74,7 @@ class Unroller:
             planes = [np.stack(planes * (3 if len(planes) == 1 else 1), axis=0)]
         else:
             planes = [p[None] for p in planes]  # a mono model corrects each colour plane on its own
-        multiple = 1 << self.depth
+        multiple = max(1 << self.depth, 4)
         ph, pw = (-h) % multiple, (-w) % multiple
 
         def tensor(a: np.ndarray) -> torch.Tensor:
@@ -84,14 +85,16 @@ class Unroller:
         row_stack = tensor(row_aligned_stack(events, timing, w, bins=self.bins))
         targets = [float(t) for t in np.atleast_1d(target_times_us)]
         outputs = [[] for _ in targets]
+        per_target = [(tensor(split_stack(events, timing, w, target, bins=self.bins // 2)),
+                       tensor(time_map(timing, w, target)), tensor(signed_event_sum(events, timing, w, target)[None]),
+                       torch.tensor([(target - timing.t0_us) / timing.window_us], device=self.device))
+                      for target in targets]
         with torch.no_grad():
             for plane in planes:
-                base, feats = self.module.prepare(tensor(plane), stack, row_stack)
+                base, memory = self.module.prepare(tensor(plane), stack, row_stack)
                 for k, target in enumerate(targets):
-                    split = tensor(split_stack(events, timing, w, target, bins=self.bins // 2))
-                    tmap = tensor(time_map(timing, w, target))
-                    t_norm = torch.tensor([(target - timing.t0_us) / timing.window_us], device=self.device)
-                    out, _, _ = self.module.at_time(base, feats, split, tmap, t_norm)
+                    split, tmap, integral, t_norm = per_target[k]
+                    out, _, _ = self.module.at_time(base, memory, split, tmap, integral, t_norm)
                     outputs[k].append(out[0, :, :h, :w].cpu().numpy())
         frames = []
         for parts in outputs:

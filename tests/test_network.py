@@ -14,7 +14,7 @@ CONFIG = EvUnrollConfig(channels=1, width=4, depth=2, bins=16)
 def _inputs(b: int, h: int, w: int, c: int = 1, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     rand = lambda k: torch.rand(b, k, h, w, generator=g)  # noqa: E731
-    return rand(c), rand(16), rand(16), rand(16), rand(2), torch.rand(b, generator=g)
+    return rand(c), rand(16), rand(16), rand(16), rand(2), rand(1) - 0.5, torch.rand(b, generator=g)
 
 
 @pytest.mark.parametrize("b, h, w", [(1, 16, 16), (2, 13, 29), (1, 7, 5)])
@@ -49,7 +49,7 @@ def test_gradients_reach_every_branch():
     model = EvUnroll(CONFIG)
     out = model(*_inputs(1, 16, 16))
     out.mean().backward()
-    for name in ("deblur", "flow_net", "flow_refine", "encoder", "lstm_forward", "lstm_backward", "fusion", "refine"):
+    for name in ("deblur", "flow_net", "flow_refine", "encoder", "lstm_forward", "lstm_backward", "attention", "fusion", "refine"):
         grads = [p.grad for p in getattr(model, name).parameters()]
         assert all(g is not None and torch.isfinite(g).all() for g in grads), name
         assert any(g.abs().sum() > 0 for g in grads), name
@@ -58,13 +58,13 @@ def test_gradients_reach_every_branch():
 def test_per_frame_work_is_shared_across_target_times():
     torch.manual_seed(3)
     model = EvUnroll(CONFIG).eval()
-    rs, stack, row_stack, split, tmap, _ = _inputs(1, 16, 16)
+    rs, stack, row_stack, split, tmap, integral, _ = _inputs(1, 16, 16)
     with torch.no_grad():
-        base, feats = model.prepare(rs, stack, row_stack)
+        base, memory = model.prepare(rs, stack, row_stack)
         for t in (0.0, 0.4, 1.0):
             target = torch.tensor([t])
-            cached, _, _ = model.at_time(base, feats, split, tmap, target)
-            torch.testing.assert_close(cached, model(rs, stack, row_stack, split, tmap, target))
+            cached, _, _ = model.at_time(base, memory, split, tmap, integral, target)
+            torch.testing.assert_close(cached, model(rs, stack, row_stack, split, tmap, integral, target))
 
 
 def test_backward_warp_moves_content_by_the_flow():

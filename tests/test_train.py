@@ -14,8 +14,9 @@ TINY = TrainConfig(steps_per_stage=(6, 4, 3, 2), batch=2, crop=32, width=4, dept
 def test_batches_have_network_shapes(tmp_path):
     write_split(tmp_path, "train", 2)
     samples = load_samples(tmp_path)
-    rs, stack, row_stack, split, tmap, target, truth = make_batch(samples, np.random.default_rng(0), 3, 32)
+    rs, stack, row_stack, split, tmap, integral, target, truth = make_batch(samples, np.random.default_rng(0), 3, 32)
     assert rs.shape == (3, 1, 128, 32) and stack.shape == (3, 16, 128, 32) and split.shape == (3, 16, 128, 32)
+    assert integral.shape == (3, 1, 128, 32) and integral.abs().sum() > 0
     assert tmap.shape == (3, 2, 128, 32) and truth.shape == (3, 1, 128, 32) and ((target >= 0) & (target <= 1)).all()
 
 
