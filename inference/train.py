@@ -66,7 +66,8 @@ def sample_tensors(sample: Sample, target_index: int) -> tuple[torch.Tensor, ...
     as_t = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32))[None]  # noqa: E731
     return (as_t(sample.rs[None]), as_t(voxel_stack(sample.events, t, w)), as_t(row_aligned_stack(sample.events, t, w)),
             as_t(split_stack(sample.events, t, w, target)), as_t(time_map(t, w, target)),
-            as_t(signed_event_sum(sample.events, t, w, target)[None]), torch.tensor([(target - t.t0_us) / t.window_us], dtype=torch.float32),
+            as_t(signed_event_sum(sample.events, t, w, target)[None]),
+            torch.tensor([(target - t.t0_us) / t.window_us], dtype=torch.float32),
             as_t(sample.truth[target_index][None]))
 
 

@@ -92,8 +92,7 @@ class Unroller:
         with torch.no_grad():
             for plane in planes:
                 base, memory = self.module.prepare(tensor(plane), stack, row_stack)
-                for k, target in enumerate(targets):
-                    split, tmap, integral, t_norm = per_target[k]
+                for k, (split, tmap, integral, t_norm) in enumerate(per_target):
                     out, _, _ = self.module.at_time(base, memory, split, tmap, integral, t_norm)
                     outputs[k].append(out[0, :, :h, :w].cpu().numpy())
         frames = []

@@ -49,7 +49,8 @@ def test_gradients_reach_every_branch():
     model = EvUnroll(CONFIG)
     out = model(*_inputs(1, 16, 16))
     out.mean().backward()
-    for name in ("deblur", "flow_net", "flow_refine", "encoder", "lstm_forward", "lstm_backward", "attention", "fusion", "refine"):
+    for name in ("deblur", "flow_net", "flow_refine", "encoder", "lstm_forward", "lstm_backward", "attention", "fusion",
+                 "refine"):
         grads = [p.grad for p in getattr(model, name).parameters()]
         assert all(g is not None and torch.isfinite(g).all() for g in grads), name
         assert any(g.abs().sum() > 0 for g in grads), name
