@@ -43,7 +43,7 @@ def _accumulate(events: np.ndarray, bins: np.ndarray, n_bins: int, height: int, 
 
 def voxel_stack(events: np.ndarray, timing: RSTiming, width: int, *, bins: int = 16,
                 start_us: float | None = None, end_us: float | None = None) -> np.ndarray:
-    """(bins, H, W) polarity sums over [start, end) (default the whole RS window), in equal time bins."""
+    """(bins, H, W) polarity sums over [start, end) (default the frame's RS window), in equal time bins."""
     start = timing.t0_us if start_us is None else start_us
     end = timing.t0_us + timing.window_us if end_us is None else end_us
     span = max(end - start, 1e-9)
@@ -52,10 +52,14 @@ def voxel_stack(events: np.ndarray, timing: RSTiming, width: int, *, bins: int =
     return _accumulate(events, index, bins, timing.height, width)
 
 
-def split_stack(events: np.ndarray, timing: RSTiming, width: int, target_us: float, *, bins: int = 8) -> np.ndarray:
-    """(2 * bins, H, W): `bins` over [t0, t_s) then `bins` over [t_s, end of window)."""
-    end = timing.t0_us + timing.window_us
-    return np.concatenate([voxel_stack(events, timing, width, bins=bins, start_us=timing.t0_us, end_us=target_us),
+def split_stack(events: np.ndarray, timing: RSTiming, width: int, target_us: float, *, bins: int = 8,
+                window: tuple[float, float] | None = None) -> np.ndarray:
+    """(2 * bins, H, W): `bins` over [window start, t_s) then `bins` over [t_s, window end).
+
+    `window` defaults to the frame's RS window; a tile of a frame passes the whole frame's.
+    """
+    start, end = window if window is not None else (timing.t0_us, timing.t0_us + timing.window_us)
+    return np.concatenate([voxel_stack(events, timing, width, bins=bins, start_us=start, end_us=target_us),
                            voxel_stack(events, timing, width, bins=bins, start_us=target_us, end_us=end)])
 
 
@@ -68,9 +72,14 @@ def row_aligned_stack(events: np.ndarray, timing: RSTiming, width: int, *, bins:
     return _accumulate(events, index, bins, timing.height, width)
 
 
-def time_map(timing: RSTiming, width: int, target_us: float) -> np.ndarray:
-    """(2, H, W): each row's normalised mid-exposure time, and that minus the normalised target time."""
-    mid = (timing.row_mid_us() - timing.t0_us) / timing.window_us
-    target = (target_us - timing.t0_us) / timing.window_us
+def time_map(timing: RSTiming, width: int, target_us: float, *, window: tuple[float, float] | None = None
+             ) -> np.ndarray:
+    """(2, H, W): each row's normalised mid-exposure time, and that minus the normalised target time.
+
+    Times are normalised to `window` (default: the frame's RS window; a tile passes the whole frame's).
+    """
+    start, end = window if window is not None else (timing.t0_us, timing.t0_us + timing.window_us)
+    mid = (timing.row_mid_us() - start) / (end - start)
+    target = (target_us - start) / (end - start)
     first = np.repeat(mid[:, None], width, axis=1).astype(np.float32)
     return np.stack([first, first - np.float32(target)])

@@ -12,6 +12,7 @@ the bundled model or files you trust.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -21,9 +22,11 @@ from inference.physics import signed_event_sum
 from inference.representations import RSTiming, row_aligned_stack, split_stack, time_map, voxel_stack
 from rig.errors import ModelError
 
-__all__ = ["BUNDLED_MODEL", "Unroller"]
+__all__ = ["BUNDLED_MODEL", "Unroller", "tile_grid"]
 
 BUNDLED_MODEL = Path(__file__).parent / "models" / "evunroll-small.pt"
+DEFAULT_TILE = 512  # px: about 1 GB of activations for the small model on CPU
+DEFAULT_OVERLAP = 48  # px of overlap between tiles, blended linearly
 
 
 class Unroller:
@@ -61,19 +64,50 @@ class Unroller:
         return cls(module, device=device, source=str(path))
 
     def correct(self, rs_image: np.ndarray, events: np.ndarray, *, t0_us: float, line_time_us: float,
-                exposure_us: float, target_times_us) -> list[np.ndarray]:
-        import torch
+                exposure_us: float, target_times_us, tile: int | None = DEFAULT_TILE,
+                overlap: int = DEFAULT_OVERLAP) -> list[np.ndarray]:
+        """One uint8 GS image per target time (RS-clock microseconds), same shape as `rs_image`.
 
+        Images larger than `tile` run in overlapping tiles blended at the seams, so memory stays
+        bounded at any resolution. Each tile keeps its rows' true times and the whole frame's
+        window, so it sees exactly the inputs an untiled run would; only the receptive field at
+        the tile's edge differs, which the overlap hides. `tile=None` runs the frame in one piece.
+        """
         if rs_image.dtype != np.uint8 or rs_image.ndim not in (2, 3):
             raise ValueError("Unroller.correct: rs_image must be HxW or HxWx3 uint8")
         h, w = rs_image.shape[:2]
         timing = RSTiming(float(t0_us), float(line_time_us), float(exposure_us), h)
+        window = (timing.t0_us, timing.t0_us + timing.window_us)
+        targets = [float(t) for t in np.atleast_1d(target_times_us)]
         image = rs_image.astype(np.float32) / 255.0
-        planes = [image] if image.ndim == 2 else [image[..., k] for k in range(image.shape[2])]
-        if self.channels == 3:
-            planes = [np.stack(planes * (3 if len(planes) == 1 else 1), axis=0)]
-        else:
-            planes = [p[None] for p in planes]  # a mono model corrects each colour plane on its own
+        planes = image[None] if image.ndim == 2 else np.moveaxis(image, -1, 0)  # (C, H, W)
+        events = events[(events["x"] < w) & (events["y"] < h)]
+        out = np.zeros((len(targets), planes.shape[0], h, w), np.float32)
+        weight = np.zeros((h, w), np.float32)
+        for y0, y1, x0, x1 in tile_grid(h, w, tile, overlap):
+            inside = (events["x"] >= x0) & (events["x"] < x1) & (events["y"] >= y0) & (events["y"] < y1)
+            ev = events[inside].copy()
+            ev["x"] -= x0
+            ev["y"] -= y0
+            part_timing = dataclasses.replace(timing, t0_us=timing.t0_us + y0 * timing.line_time_us, height=y1 - y0)
+            part = self._correct_region(planes[:, y0:y1, x0:x1], ev, part_timing, window, targets)
+            feather = _feather(y1 - y0, y0 > 0, y1 < h, overlap)[:, None] * _feather(x1 - x0, x0 > 0, x1 < w,
+                                                                                     overlap)[None, :]
+            out[:, :, y0:y1, x0:x1] += part * feather
+            weight[y0:y1, x0:x1] += feather
+        out /= weight
+        frames = []
+        for arr in out:
+            arr = arr[0] if rs_image.ndim == 2 else np.moveaxis(arr, 0, -1)
+            frames.append(np.rint(np.clip(arr, 0, 1) * 255).astype(np.uint8))
+        return frames
+
+    def _correct_region(self, planes: np.ndarray, events: np.ndarray, timing: RSTiming, window: tuple[float, float],
+                        targets: list[float]) -> np.ndarray:
+        """(K, C, h, w) float outputs for one region; the per-frame work is shared by the target times."""
+        import torch
+
+        h, w = planes.shape[1:]
         multiple = max(1 << self.depth, 4)
         ph, pw = (-h) % multiple, (-w) % multiple
 
@@ -81,23 +115,52 @@ class Unroller:
             a = np.pad(a, ((0, 0), (0, ph), (0, pw)), mode="edge")
             return torch.from_numpy(np.ascontiguousarray(a, np.float32))[None].to(self.device)
 
-        stack = tensor(voxel_stack(events, timing, w, bins=self.bins))
-        row_stack = tensor(row_aligned_stack(events, timing, w, bins=self.bins))
-        targets = [float(t) for t in np.atleast_1d(target_times_us)]
-        outputs = [[] for _ in targets]
-        per_target = [(tensor(split_stack(events, timing, w, target, bins=self.bins // 2)),
-                       tensor(time_map(timing, w, target)), tensor(signed_event_sum(events, timing, w, target)[None]),
-                       torch.tensor([(target - timing.t0_us) / timing.window_us], device=self.device))
-                      for target in targets]
+        if self.channels == 3:  # a colour model takes all planes (a mono image as three equal ones)
+            runs = [planes if planes.shape[0] == 3 else np.repeat(planes, 3, axis=0)]
+        else:  # a mono model corrects each colour plane on its own
+            runs = [p[None] for p in planes]
+        span = window[1] - window[0]
         with torch.no_grad():
-            for plane in planes:
+            stack = tensor(voxel_stack(events, timing, w, bins=self.bins, start_us=window[0], end_us=window[1]))
+            row_stack = tensor(row_aligned_stack(events, timing, w, bins=self.bins))
+            per_target = [(tensor(split_stack(events, timing, w, target, bins=self.bins // 2, window=window)),
+                           tensor(time_map(timing, w, target, window=window)),
+                           tensor(signed_event_sum(events, timing, w, target)[None]),
+                           torch.tensor([(target - window[0]) / span], dtype=torch.float32, device=self.device))
+                          for target in targets]
+            outputs = np.zeros((len(targets), planes.shape[0], h, w), np.float32)
+            for c, plane in enumerate(runs):
                 base, memory = self.module.prepare(tensor(plane), stack, row_stack)
                 for k, (split, tmap, integral, t_norm) in enumerate(per_target):
                     out, _, _ = self.module.at_time(base, memory, split, tmap, integral, t_norm)
-                    outputs[k].append(out[0, :, :h, :w].cpu().numpy())
-        frames = []
-        for parts in outputs:
-            arr = np.concatenate(parts, axis=0)
-            arr = arr[0] if rs_image.ndim == 2 else np.moveaxis(arr, 0, -1)
-            frames.append(np.rint(np.clip(arr, 0, 1) * 255).astype(np.uint8))
-        return frames
+                    result = out[0, :, :h, :w].cpu().numpy()
+                    if self.channels == 3:
+                        outputs[k] = result if planes.shape[0] == 3 else result.mean(0, keepdims=True)
+                    else:
+                        outputs[k, c] = result[0]
+        return outputs
+
+
+def tile_grid(height: int, width: int, tile: int | None, overlap: int) -> list[tuple[int, int, int, int]]:
+    """(y0, y1, x0, x1) of overlapping tiles covering the image (one tile when it fits)."""
+
+    def starts(size: int) -> list[int]:
+        if tile is None or size <= tile:
+            return [0]
+        step = max(tile - overlap, 1)
+        out = list(range(0, size - tile, step))
+        return [*out, size - tile]
+
+    return [(y, min(y + (tile or height), height), x, min(x + (tile or width), width))
+            for y in starts(height) for x in starts(width)]
+
+
+def _feather(size: int, ramp_start: bool, ramp_end: bool, overlap: int) -> np.ndarray:
+    """Blend weights along one axis: ramps over the overlap at edges shared with a neighbouring tile."""
+    ramp = np.minimum(1.0, (np.arange(size) + 0.5) / max(overlap, 1)).astype(np.float32)
+    weight = np.ones(size, np.float32)
+    if ramp_start:
+        weight *= ramp
+    if ramp_end:
+        weight *= ramp[::-1]
+    return weight

@@ -1,0 +1,152 @@
+"""Evaluate a model on the held-out simulated sets: `python -m inference.evaluate [--model PATH]`.
+
+Compares, by PSNR and SSIM against the simulator's sharp GS truth: the RS input as is; the
+learning-free Eq. 4 baseline (`inference.physics`, told the sensor's true mean contrast threshold,
+so it is a best case for that baseline); the flow branch alone; the synthesis branch alone; and the
+full model. Also times the model on CPU (milliseconds per GS frame at 640x360, eight target times
+per RS frame so the per-frame work is shared as in use). The held-out sets are generated on first
+use from fixed seeds and textures never used in training (`inference.dataset`), so anyone gets the
+same numbers. The table goes into the model card (`<model>.card.json` and `.card.md`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812
+from skimage.metrics import structural_similarity
+
+from inference.dataset import write_split
+from inference.physics import physics_unroll
+from inference.train import load_samples, sample_tensors
+from inference.unroller import BUNDLED_MODEL, Unroller
+
+__all__ = ["METHODS", "evaluate_samples", "psnr", "time_per_frame", "write_card"]
+
+METHODS = ("rs", "physics", "flow", "synthesis", "full")
+HELD_OUT = {"test-clean": 60, "test-noisy": 60}
+
+
+def psnr(image: np.ndarray, truth: np.ndarray) -> float:
+    """Peak signal-to-noise ratio in dB, both in [0, 1]."""
+    mse = float(np.mean((np.asarray(image, np.float64) - np.asarray(truth, np.float64)) ** 2))
+    return float(10 * np.log10(1.0 / max(mse, 1e-12)))
+
+
+def _model_outputs(module, sample, k: int, depth: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rs, stack, row_stack, split, tmap, integral, target, _ = sample_tensors(sample, k)
+    h, w = rs.shape[2:]
+    multiple = max(1 << depth, 4)
+    pad = [0, (-w) % multiple, 0, (-h) % multiple]
+    rs, stack, row_stack, split, tmap, integral = (F.pad(x, pad, mode="replicate")
+                                                   for x in (rs, stack, row_stack, split, tmap, integral))
+    with torch.no_grad():
+        base, memory = module.prepare(rs, stack, row_stack)
+        full, flow, syn = module.at_time(base, memory, split, tmap, integral, target)
+    return tuple(x[0, 0, :h, :w].numpy() for x in (full, flow, syn))
+
+
+def evaluate_samples(unroller: Unroller, samples) -> dict:
+    """{method: {"psnr": mean dB, "ssim": mean}} over every target time of every sample, plus "frames"."""
+    scores = {m: {"psnr": [], "ssim": []} for m in METHODS}
+    for sample in samples:
+        physics = physics_unroll(sample.rs, sample.events, sample.timing, sample.targets_us,
+                                 contrast=sample.contrast)
+        for k, truth in enumerate(sample.truth):
+            full, flow, syn = _model_outputs(unroller.module, sample, k, unroller.depth)
+            for method, image in zip(METHODS, (sample.rs, physics[k], flow, syn, full), strict=True):
+                image = np.clip(image, 0, 1)
+                scores[method]["psnr"].append(psnr(image, truth))
+                scores[method]["ssim"].append(float(structural_similarity(image, truth, data_range=1.0)))
+    table = {m: {key: round(float(np.mean(v)), 4) for key, v in s.items()} for m, s in scores.items()}
+    table["frames"] = len(scores["rs"]["psnr"])
+    return table
+
+
+def time_per_frame(unroller: Unroller, *, size: tuple[int, int] = (640, 360), targets: int = 8,
+                   repeats: int = 2) -> float:
+    """Milliseconds per GS frame on `unroller`'s device, `targets` target times per RS frame."""
+    from drivers.events import EVENT_DTYPE
+
+    w, h = size
+    rng = np.random.default_rng(0)
+    line_us, exposure_us = 20.0, 1000.0
+    window = (h - 1) * line_us + exposure_us
+    events = np.zeros(200_000, EVENT_DTYPE)
+    events["x"], events["y"] = rng.integers(0, w, events.size), rng.integers(0, h, events.size)
+    events["p"], events["t"] = rng.integers(0, 2, events.size), np.sort(rng.integers(0, int(window), events.size))
+    image = rng.integers(0, 256, (h, w), dtype=np.uint8)
+    times = np.linspace(0, window, targets)
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        unroller.correct(image, events, t0_us=0, line_time_us=line_us, exposure_us=exposure_us, target_times_us=times)
+        best = min(best, time.perf_counter() - start)
+    return 1000 * best / targets
+
+
+def held_out(folder: Path, split: str) -> list:
+    """The held-out split, generated into `folder` on first use (fixed seeds: the same for everyone)."""
+    if not list(folder.glob("*.npz")):
+        write_split(folder, split, HELD_OUT[split])
+    return load_samples(folder)
+
+
+def format_table(results: dict) -> str:
+    lines = ["| method | " + " | ".join(f"{s} PSNR (dB) | {s} SSIM" for s in results) + " |",
+             "|---|" + "---|---|" * len(results)]
+    names = {"rs": "RS input", "physics": "Eq. 4 physics baseline (true C)", "flow": "flow branch only",
+             "synthesis": "synthesis branch only", "full": "full model"}
+    for m in METHODS:
+        cells = " | ".join(f"{r[m]['psnr']:.2f} | {r[m]['ssim']:.3f}" for r in results.values())
+        lines.append(f"| {names[m]} | {cells} |")
+    return "\n".join(lines)
+
+
+def write_card(model: Path, evaluation: dict) -> Path:
+    """Put the evaluation into `<model>.card.json` and render `<model>.card.md` from it."""
+    card_path = model.with_suffix(".card.json")
+    card = json.loads(card_path.read_text()) if card_path.is_file() else {"model": model.name}
+    card["evaluation"] = evaluation
+    card_path.write_text(json.dumps(card, indent=2) + "\n")
+    arch, training = card.get("architecture", {}), card.get("training", {})
+    sizes = ", ".join(f"{name}: {result['frames']} GS frames" for name, result in evaluation["sets"].items())
+    md = [f"# Model card: {card['model']}", "",
+          f"- SHA-256: `{card.get('sha256', '?')}` ({card.get('bytes', 0) / 1e6:.1f} MB)",
+          f"- Architecture: EvUnroll (CVPR 2022) after the paper's Sec. 3.3, width {arch.get('width')}, "
+          f"depth {arch.get('depth')}, {arch.get('bins')} bins, {arch.get('parameters', 0) / 1e6:.2f} M parameters",
+          f"- Training: {training.get('steps')} steps on simulated samples (`python -m inference.dataset --split "
+          f"train`), stages flow / synthesis / refine / joint, config `{json.dumps(training.get('config', {}))}`",
+          "- Loss: Charbonnier + image-gradient term (no pretrained perceptual network offline) + flow TV.",
+          f"- {card.get('trust', '')}", "",
+          f"## Held-out evaluation ({sizes})",
+          "", format_table(evaluation["sets"]), "",
+          f"CPU time: {evaluation['ms_per_gs_frame_cpu']:.0f} ms per GS frame at 640x360 "
+          f"({evaluation['targets_per_rs_frame']} target times per RS frame, {evaluation['threads']} threads).", ""]
+    model.with_suffix(".card.md").write_text("\n".join(md))
+    return card_path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", type=Path, default=BUNDLED_MODEL)
+    parser.add_argument("--data", type=Path, default=Path("data"), help="folder holding the held-out splits")
+    parser.add_argument("--no-card", action="store_true", help="print only; leave the model card alone")
+    args = parser.parse_args()
+    unroller = Unroller.load(args.model)
+    sets = {split: evaluate_samples(unroller, held_out(args.data / split, split)) for split in HELD_OUT}
+    evaluation = {"sets": sets, "ms_per_gs_frame_cpu": round(time_per_frame(unroller), 1), "targets_per_rs_frame": 8,
+                  "threads": torch.get_num_threads()}
+    print(format_table(sets))
+    print(f"{evaluation['ms_per_gs_frame_cpu']:.0f} ms per GS frame (640x360, CPU, {evaluation['threads']} threads)")
+    if not args.no_card:
+        print(write_card(args.model, evaluation))
+
+
+if __name__ == "__main__":
+    main()
