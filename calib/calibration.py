@@ -61,15 +61,53 @@ class Calibration:
         return (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / den, (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / den
 
     def map_events(self, cd: np.ndarray) -> np.ndarray:
-        """CD events in RS pixels (rounded) and on the RS clock (us); events outside the RS view are dropped."""
-        rx, ry = self.event_xy_to_rs(cd["x"], cd["y"])
-        xi, yi = np.rint(rx), np.rint(ry)
-        inside = (xi >= 0) & (xi < self.rs_size[0]) & (yi >= 0) & (yi < self.rs_size[1])
-        out = np.empty(int(inside.sum()), EVENT_DTYPE)
-        out["x"], out["y"] = xi[inside], yi[inside]
-        out["p"] = cd["p"][inside]
-        out["t"] = np.rint(self.event_time_to_rs_us(cd["t"][inside])).astype(np.int64)
+        """CD events in RS pixels and on the RS clock (us), in their original order.
+
+        Each RS pixel receives the events of the event pixel it sees (the homography's inverse at
+        the RS pixel's centre, rounded). So every RS pixel inside the event view gets a stream with
+        the right contrast per event, whatever the two resolutions: an event pixel seen by several
+        RS pixels gives its events to each (no holes), and of several event pixels inside one RS
+        pixel only the nearest is used (no multiplied counts). Events seen by no RS pixel are dropped.
+        """
+        starts, rs_index = self._pull_table()
+        ew, eh = self.event_size
+        x, y = cd["x"].astype(np.int64), cd["y"].astype(np.int64)
+        valid = (x < ew) & (y < eh)
+        cd, x, y = (cd[valid], x[valid], y[valid]) if not valid.all() else (cd, x, y)
+        pixel = y * ew + x
+        first, counts = starts[pixel], starts[pixel + 1] - starts[pixel]
+        source = np.repeat(np.arange(len(cd)), counts)
+        within = np.arange(len(source)) - np.repeat(np.cumsum(counts) - counts, counts)
+        target = rs_index[np.repeat(first, counts) + within]
+        out = np.empty(len(source), EVENT_DTYPE)
+        out["x"], out["y"] = target % self.rs_size[0], target // self.rs_size[0]
+        out["p"] = cd["p"][source]
+        out["t"] = np.rint(self.event_time_to_rs_us(cd["t"][source])).astype(np.int64)
         return out
+
+    def _pull_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """For each event pixel k, the RS pixels that see it: rs_index[starts[k]:starts[k + 1]] (cached)."""
+        self._need("homography", self.homography_event_to_rs is not None)
+        key = np.asarray(self.homography_event_to_rs, np.float64).tobytes() + bytes(str((self.rs_size,
+                                                                                        self.event_size)), "ascii")
+        cached = getattr(self, "_pull_cache", None)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        rw, rh = self.rs_size
+        ew, eh = self.event_size
+        gy, gx = np.divmod(np.arange(rw * rh, dtype=np.int64), rw)
+        inv = np.linalg.inv(self.homography_event_to_rs)
+        den = inv[2, 0] * gx + inv[2, 1] * gy + inv[2, 2]
+        ex = np.rint((inv[0, 0] * gx + inv[0, 1] * gy + inv[0, 2]) / den)
+        ey = np.rint((inv[1, 0] * gx + inv[1, 1] * gy + inv[1, 2]) / den)
+        seen = (ex >= 0) & (ex < ew) & (ey >= 0) & (ey < eh) & (den > 0)
+        event_pixel = np.where(seen, ey * ew + ex, -1).astype(np.int64)
+        order = np.argsort(event_pixel, kind="stable")
+        order = order[event_pixel[order] >= 0]
+        starts = np.searchsorted(event_pixel[order], np.arange(ew * eh + 1)).astype(np.int64)
+        table = (starts, order)
+        self._pull_cache = (key, table)
+        return table
 
     def _need(self, part: str, ok: bool) -> None:
         if not ok:

@@ -218,3 +218,22 @@ def test_updating_a_calibration_from_another_rig_is_refused(calibration_session,
     other = tmp_path / "other.json"
     save(Calibration(rs_size=(2880, 1860), event_size=(1280, 720)), other)
     assert main(["calibrate", "sync", str(path), "--out", str(other), "--no-plots"]) == 1
+
+
+@pytest.mark.parametrize("scale", [0.6, 0.92, 1.0, 2.25])
+def test_mapping_gives_every_rs_pixel_one_event_pixels_stream(scale):
+    # Whatever the resolution ratio, each RS pixel inside the event view sees exactly one event
+    # pixel's events: no holes when the RS camera has more pixels, no multiplied counts when fewer.
+    rs_size = (int(160 * scale), int(96 * scale))
+    calibration = Calibration(rs_size=rs_size, event_size=(160, 96),
+                              homography_event_to_rs=np.array([[-scale, 0, rs_size[0] - 1], [0, scale, 0], [0, 0, 1]]),
+                              clock_scale=1.0, clock_offset_us=0.0)
+    cd = np.zeros(160 * 96, drivers.EVENT_DTYPE)
+    cd["y"], cd["x"] = np.divmod(np.arange(cd.size), 160)
+    cd["t"] = np.arange(cd.size)
+    mapped = calibration.map_events(cd)
+    hits = np.zeros(rs_size[::-1], int)
+    np.add.at(hits, (mapped["y"], mapped["x"]), 1)
+    interior = hits[2:-2, 2:-2]
+    assert interior.min() == 1 and interior.max() == 1
+    assert np.all(np.diff(mapped["t"]) >= 0)  # order kept
