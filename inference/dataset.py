@@ -30,7 +30,7 @@ from drivers.sim import ClockModel, EventCameraConfig, RSCameraConfig, SceneConf
 from drivers.sim.textures import TEXTURES
 from inference.representations import RSTiming
 
-__all__ = ["HELD_OUT_TEXTURES", "SPLITS", "Sample", "crop_sample", "make_sample", "random_config"]
+__all__ = ["HELD_OUT_TEXTURES", "SPLITS", "Sample", "crop_sample", "make_sample", "random_config", "true_calibration"]
 
 HELD_OUT_TEXTURES = ("astronaut", "chelsea", "coffee", "grass")
 TRAIN_TEXTURES = tuple(t for t in TEXTURES if t not in HELD_OUT_TEXTURES)
@@ -82,12 +82,13 @@ def random_config(seed: int, *, textures: tuple[str, ...] = TRAIN_TEXTURES, nois
                      sync=SyncConfig(enabled=False), seed=seed)
 
 
-def _true_calibration(rig: SimRig) -> Calibration:
+def true_calibration(rig: SimRig) -> Calibration:
+    """The rig's exact calibration (homography and clock), from the simulator's truth."""
     clock, rs = rig.config.clock, rig.config.rs
     scale = 1 / (clock.ev_per_rs * 1000)
     return Calibration(rs_size=(rs.width, rs.height), event_size=(rig.config.events.width, rig.config.events.height),
                        homography_event_to_rs=np.linalg.inv(rig.event_from_rs), clock_scale=scale,
-                       clock_offset_us=-clock.ev_at_rs_zero * scale)
+                       clock_offset_us=-clock.ev_at_rs_zero * scale, line_time_us=rs.line_time_ns / 1000)
 
 
 def make_sample(config: SimConfig, *, frame: int = 2, targets: int = 3) -> Sample:
@@ -97,7 +98,7 @@ def make_sample(config: SimConfig, *, frame: int = 2, targets: int = 3) -> Sampl
     duration = float(rig.frame_start_tau(frame + 1))
     rs_frame = rig.render_frame(frame)
     cd = np.concatenate([d.cd for d in decode_packets(rig.event_packets(duration))] or [np.zeros(0, EVENT_DTYPE)])
-    mapped = _true_calibration(rig).map_events(cd)
+    mapped = true_calibration(rig).map_events(cd)
     timing = RSTiming(rs_frame.exposure_start_ns / 1e3, rs_frame.line_time_ns / 1e3, rs_frame.exposure_ns / 1e3,
                       rs_frame.height)
     end = timing.t0_us + timing.window_us

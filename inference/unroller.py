@@ -25,8 +25,8 @@ from rig.errors import ModelError
 __all__ = ["BUNDLED_MODEL", "Unroller", "tile_grid"]
 
 BUNDLED_MODEL = Path(__file__).parent / "models" / "evunroll-small.pt"
-DEFAULT_TILE = 512  # px: about 1 GB of activations for the small model on CPU
-DEFAULT_OVERLAP = 48  # px of overlap between tiles, blended linearly
+DEFAULT_TILE = 1024  # px: about 1 GB of activations for the small model on CPU; 640x360 runs whole
+DEFAULT_OVERLAP = 64  # px of overlap between tiles, blended linearly
 
 
 class Unroller:

@@ -11,6 +11,7 @@ import argparse
 import sys
 import warnings
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from rig.errors import RigError
 
@@ -24,8 +25,16 @@ def _print_warning(message, category, filename, lineno, file=None, line=None) ->
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    raise RigError("rig demo is not built yet: it needs a trained EvUnroll model and the correction pipeline; "
-                   "`make test` runs what exists today")
+    from rig.demo import run_demo
+
+    report = run_demo(args.out, model=args.model, times=args.times)
+    print(f"\nRS input  PSNR {report['psnr_rs']:.2f} dB, SSIM {report['ssim_rs']:.3f}\n"
+          f"corrected PSNR {report['psnr_corrected']:.2f} dB, SSIM {report['ssim_corrected']:.3f} "
+          f"({report['gs_frames']} GS frames from {report['frames']} RS frames, {report['timings']['total_s']:.0f} s)")
+    for name, path in report["outputs"].items():
+        print(f"  {name:18s} {path}")
+    print(f"  {'report':18s} {Path(args.out) / 'report.json'}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="the whole rig simulated, from recording to corrected video")
     demo.add_argument("--out", default="demo", help="output directory")
+    demo.add_argument("--model", help="a TorchScript EvUnroll export (default: the bundled model)")
+    demo.add_argument("--times", type=int, default=8, help="GS frames per RS frame")
     demo.set_defaults(run=_cmd_demo)
     return parser
 

@@ -15,3 +15,16 @@ def prophesee_dir() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"conformance samples not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def tiny_model_path(tmp_path_factory) -> Path:
+    """A tiny EvUnroll trained for a few steps and exported: exercises every code path in seconds."""
+    from inference.dataset import write_split
+    from inference.export import export_checkpoint
+    from inference.train import TrainConfig, train
+
+    root = tmp_path_factory.mktemp("tiny_model")
+    write_split(root / "data", "train", 1)
+    config = TrainConfig(steps_per_stage=(4, 4, 2, 0), batch=1, crop=32, width=4, depth=2, checkpoint_every=10)
+    return export_checkpoint(train(root / "data", root / "run", config, log=lambda s: None), root / "tiny.pt")

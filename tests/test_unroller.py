@@ -11,16 +11,8 @@ from inference.unroller import Unroller, tile_grid
 
 
 @pytest.fixture(scope="module")
-def tiny_model(tmp_path_factory):
-    from inference.dataset import write_split
-    from inference.export import export_checkpoint
-    from inference.train import TrainConfig, train
-
-    root = tmp_path_factory.mktemp("tiny")
-    write_split(root / "data", "train", 1)
-    config = TrainConfig(steps_per_stage=(4, 4, 2, 0), batch=1, crop=32, width=4, depth=2, checkpoint_every=10)
-    return Unroller.load(export_checkpoint(train(root / "data", root / "run", config, log=lambda s: None),
-                                           root / "m.pt"))
+def tiny_model(tiny_model_path):
+    return Unroller.load(tiny_model_path)
 
 
 @pytest.mark.parametrize("h, w, tile, overlap", [(100, 37, 64, 16), (1860, 2880, 512, 48), (8, 8, 512, 48)])

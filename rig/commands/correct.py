@@ -39,7 +39,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=_frames, default=slice(None), help="frames A:B (or one index)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--model", type=Path, help="a TorchScript EvUnroll export (default: the bundled model)")
-    p.add_argument("--tile", type=int, default=512, help="tile size in pixels for large frames (0: no tiling)")
+    p.add_argument("--tile", type=int, default=1024, help="tile size in pixels for large frames (0: no tiling)")
     p.add_argument("--outputs", default="png,mp4,mcap,rerun", help="which outputs to write")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate of the MP4")
     p.set_defaults(run=run)
@@ -52,18 +52,20 @@ def run(args: argparse.Namespace) -> int:
 
     times = TargetTimes.parse(args.times_us, absolute=True) if args.times_us else TargetTimes.parse(args.times)
     outputs = tuple(o.strip() for o in args.outputs.split(",") if o.strip())
-    bar = tqdm(unit="frame", desc="correcting", leave=False)
+    bars = []  # made on the first frame, so a run refused up front prints only its error
 
     def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.update(done - bar.n)
+        if not bars:
+            bars.append(tqdm(total=total, unit="frame", desc="correcting", leave=False))
+        bars[0].update(done - bars[0].n)
 
     try:
         report = correct_session(args.session, args.calib, args.out, times=times, frames=args.frames,
                                  model=args.model, device=args.device, tile=args.tile or None, outputs=outputs,
                                  video_fps=args.fps, progress=progress)
     finally:
-        bar.close()
+        for bar in bars:
+            bar.close()
     print(summary(report))
     return 0
 

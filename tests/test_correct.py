@@ -1,0 +1,117 @@
+"""`rig correct`: outputs and report on a simulated session, target times, and refusals before any output."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from calib.calibration import save
+from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig
+from inference.dataset import true_calibration
+from inference.pipeline import TargetTimes, correct_session
+from rig.cli import main
+from rig.errors import CalibrationError, ModelError, SessionError
+from rig.simulate import simulate_session
+
+RIG = SimConfig(rs=RSCameraConfig(width=96, height=64, fps=40, line_time_ns=100_000, exposure_ns=1_000_000),
+                events=EventCameraConfig(width=100, height=70), scene=SceneConfig(name="objects", speed=300), seed=3)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    root = tmp_path_factory.mktemp("scene")
+    simulate_session(root / "scene.mcap", RIG, 0.12, truth_per_frame=3)
+    calib = save(true_calibration(SimRig(RIG)), root / "calib.json")
+    return root / "scene.mcap", calib
+
+
+def test_outputs_and_report(scene, tiny_model_path, tmp_path):
+    session, calib = scene
+    out = tmp_path / "out"
+    report = correct_session(session, calib, out, times=TargetTimes(count=3), model=tiny_model_path)
+    frames = report["frames"]
+    assert frames >= 3 and report["gs_frames"] == 3 * frames and not report["skipped_frames"]
+    assert len(list((out / "frames").glob("*.png"))) == 3 * frames
+    video = cv2.VideoCapture(str(out / "gs.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 3 * frames
+    from mcap.reader import make_reader
+
+    with open(out / "corrected.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    topics = {c.id: c.topic for c in summary.channels.values()}
+    counts = {topics[k]: v for k, v in summary.statistics.channel_message_counts.items()}
+    assert counts == {"/gs/image": 3 * frames} and summary.schemas[1].name == "sensor_msgs/msg/Image"
+    assert (out / "correction.rrd").stat().st_size > 1000
+    saved = json.loads((out / "report.json").read_text())
+    # The truth was rendered at the same three fractions: every frame is scored, RS and corrected.
+    assert all({"psnr_rs", "psnr_corrected", "ssim_rs", "ssim_corrected"} <= set(r) for r in saved["per_frame"])
+    assert 10 < saved["psnr_rs"] < 60 and np.isfinite(saved["psnr_corrected"])
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("4", TargetTimes(count=4)), ("0,0.5,1", TargetTimes(fractions=(0.0, 0.5, 1.0))),
+    ("0.25", TargetTimes(fractions=(0.25,)))])
+def test_target_times_parse(text, expected):
+    assert TargetTimes.parse(text) == expected
+    assert TargetTimes.parse("100,250.5", absolute=True).in_window(0, 200) == [100.0]
+    assert TargetTimes(count=3).in_window(10, 20) == [10.0, 15.0, 20.0]
+
+
+@pytest.mark.parametrize("text", ["0", "x", "0,2", ""])
+def test_bad_target_times_are_refused(text):
+    with pytest.raises(ValueError, match="--times"):
+        TargetTimes.parse(text)
+
+
+def _refused(tmp_path, calib_change, error, match, scene, model):
+    session, calib = scene
+    calibration = true_calibration(SimRig(RIG))
+    bad = save(calib_change(calibration), tmp_path / "bad.json")
+    out = tmp_path / "out"
+    with pytest.raises(error, match=match):
+        correct_session(session, bad, out, times=TargetTimes(count=2), model=model)
+    assert not out.exists()  # refused before any output was written
+
+
+def test_refuses_a_calibration_from_another_rig(scene, tiny_model_path, tmp_path):
+    _refused(tmp_path, lambda c: dataclasses.replace(c, rs_size=(640, 360)), CalibrationError,
+             "640x360 RS camera but the session's frames are 96x64", scene, tiny_model_path)
+
+
+def test_refuses_a_calibration_without_homography(scene, tiny_model_path, tmp_path):
+    _refused(tmp_path, lambda c: dataclasses.replace(c, homography_event_to_rs=None), CalibrationError,
+             "no homography", scene, tiny_model_path)
+
+
+def test_refuses_clocks_that_do_not_overlap(scene, tiny_model_path, tmp_path):
+    with pytest.warns(UserWarning, match="no events in its readout window"):
+        _refused(tmp_path, lambda c: dataclasses.replace(c, clock_offset_us=c.clock_offset_us + 60e6),
+                 SessionError, "no frame could be corrected", scene, tiny_model_path)
+
+
+def test_cli_one_line_errors(scene, tmp_path, capsys):
+    session, calib = scene
+    bad_model = tmp_path / "bad.pt"
+    bad_model.write_bytes(b"\0" * 100)
+    cases = [(["correct", str(session), "--calib", str(tmp_path / "none.json"), "--out", str(tmp_path / "o")],
+              "no such calibration file"),
+             (["correct", str(session), "--calib", str(calib), "--out", str(tmp_path / "o"), "--model", str(bad_model)],
+              "not a loadable TorchScript"),
+             (["correct", str(calib), "--calib", str(calib), "--out", str(tmp_path / "o"), "--model", str(bad_model)],
+              "not a loadable TorchScript|not an MCAP")]
+    for argv, message in cases:
+        assert main(argv) == 1
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("rig: error:") and "\n" not in err and any(m in err for m in message.split("|")), err
+    assert not (tmp_path / "o").exists()
+
+
+def test_model_errors_are_typed(tmp_path):
+    from inference.unroller import Unroller
+
+    with pytest.raises(ModelError, match="no such file"):
+        Unroller.load(tmp_path / "missing.pt")
