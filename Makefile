@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test bench evaluate lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,11 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_decode.py
 	$(PY) benchmarks/bench_sim.py
 	$(PY) benchmarks/bench_record.py
+	$(PY) benchmarks/bench_correct.py
+
+# The held-out sets and the evaluation table of the bundled model (fixed seeds: same numbers for everyone).
+evaluate: $(STAMP)
+	$(PY) -m inference.evaluate --data data
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

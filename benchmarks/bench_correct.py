@@ -1,0 +1,92 @@
+"""GS frames per second of the correction model (target: at least 2 at 640x360 on 2 CPU cores).
+
+Each case runs in its own process so its peak memory is its own: 640x360 in one piece, and
+2880x1860 (the LUCID camera) in overlapping tiles. Eight target times per RS frame, as `rig
+correct` uses by default, so the per-frame work is shared. The peer, measured in the same run on
+the same inputs, is the learning-free Eq. 4 baseline (`inference.physics`): what the network's
+extra quality costs in time. `--device cuda` times a GPU where there is one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+CASES = {"640x360": (640, 360, None), "2880x1860 tiled": (2880, 1860, 1024)}
+
+
+def _inputs(width: int, height: int):
+    from drivers.events import EVENT_DTYPE
+
+    rng = np.random.default_rng(0)
+    line_us, exposure_us = 14_400 / height, 2000.0
+    window = (height - 1) * line_us + exposure_us
+    n = width * height // 2  # half an event per pixel per window: a moving, textured scene
+    events = np.zeros(n, EVENT_DTYPE)
+    events["x"], events["y"] = rng.integers(0, width, n), rng.integers(0, height, n)
+    events["p"], events["t"] = rng.integers(0, 2, n), np.sort(rng.integers(0, int(window), n))
+    image = rng.integers(0, 256, (height, width), dtype=np.uint8)
+    return image, events, line_us, exposure_us, window
+
+
+def run_case(name: str, device: str, targets: int, repeats: int) -> dict:
+    from inference.physics import physics_unroll
+    from inference.representations import RSTiming
+    from inference.unroller import Unroller
+
+    width, height, tile = CASES[name]
+    image, events, line_us, exposure_us, window = _inputs(width, height)
+    times = np.linspace(0, window, targets)
+    unroller = Unroller.load(device=device)
+    unroller.correct(image[:64, :64], events[(events["x"] < 64) & (events["y"] < 64)], t0_us=0, line_time_us=line_us,
+                     exposure_us=exposure_us, target_times_us=times[:1])  # warm-up outside the timing
+    best = best_physics = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        unroller.correct(image, events, t0_us=0, line_time_us=line_us, exposure_us=exposure_us,
+                         target_times_us=times, tile=tile)
+        best = min(best, time.perf_counter() - start)
+        start = time.perf_counter()
+        physics_unroll(image, events, RSTiming(0, line_us, exposure_us, height), times)
+        best_physics = min(best_physics, time.perf_counter() - start)
+    import torch
+
+    return {"case": name, "device": device, "threads": torch.get_num_threads(), "gs_fps": targets / best,
+            "physics_gs_fps": targets / best_physics, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+            / 1024}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--targets", type=int, default=8, help="GS frames per RS frame")
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--case", choices=sorted(CASES), help=argparse.SUPPRESS)  # one case, in a child process
+    args = parser.parse_args()
+    if args.case:
+        print(json.dumps(run_case(args.case, args.device, args.targets, args.repeats)))
+        return
+    for name in CASES:
+        repeats = args.repeats if name == "640x360" else 1
+        child = subprocess.run([sys.executable, __file__, "--case", name, "--device", args.device, "--targets",
+                                str(args.targets), "--repeats", str(repeats)], capture_output=True, text=True)
+        if child.returncode != 0:
+            print(f"{name}: failed: {child.stderr.strip().splitlines()[-1] if child.stderr.strip() else '?'}")
+            continue
+        r = json.loads(child.stdout.strip().splitlines()[-1])
+        print(f"{r['case']:16s} | EvUnroll {r['gs_fps']:6.2f} GS frames/s | Eq. 4 physics {r['physics_gs_fps']:6.2f} "
+              f"GS frames/s | EvUnroll/physics {r['gs_fps'] / r['physics_gs_fps']:.2f}x | peak RAM "
+              f"{r['peak_rss_mb']:.0f} MB | {r['device']}, {r['threads']} threads, {args.targets} targets per frame")
+
+
+if __name__ == "__main__":
+    main()
