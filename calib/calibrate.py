@@ -16,7 +16,7 @@ import numpy as np
 from calib.calibration import Calibration, load, save
 from calib.homography import BoardSpec, HomographyResult, blink_views, detect_board, fit_homography
 from calib.line_time import LineTimeResult, led_edges, line_time_from_led
-from calib.time_sync import SyncResult, sync_from_content, sync_from_triggers
+from calib.time_sync import SyncResult, refine_sync_per_pixel, sync_from_content, sync_from_triggers
 from drivers.interface import RSFrame, decode_packets
 from rig.errors import CalibrationError
 
@@ -69,13 +69,21 @@ def split_bursts(cd: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return {"led": (times[fast], polarity[fast]), "board": (times[~fast], polarity[~fast])}
 
 
-def calibrate_sync(data: SessionData, *, channel: int | None = None) -> SyncResult:
-    """From trigger edges when there are any, else from content (with a coarser result)."""
+def calibrate_sync(data: SessionData, *, channel: int | None = None,
+                   homography_event_to_rs: np.ndarray | None = None) -> SyncResult:
+    """From trigger edges when there are any, else from content.
+
+    Content alone gives the offset to within a frame period or so; with a homography (from this
+    rig's calibration) it is refined pixel by pixel to about a millisecond (`refine_sync_per_pixel`).
+    """
     starts = np.array([f.exposure_start_ns for f in data.frames])
     ids = np.array([f.frame_id for f in data.frames])
     if len(data.triggers) >= 6:
         return sync_from_triggers(starts, ids, data.triggers, channel=channel)
-    return sync_from_content(data.frames, data.cd["t"], data.cd["y"], event_height=data.event_size[1])
+    coarse = sync_from_content(data.frames, data.cd["t"], data.cd["y"], event_height=data.event_size[1])
+    if homography_event_to_rs is None or len(data.frames) < 8:
+        return coarse
+    return refine_sync_per_pixel(data.frames, data.cd, homography_event_to_rs, data.event_size, coarse)
 
 
 def calibrate_line_time(data: SessionData, sync: SyncResult) -> LineTimeResult:

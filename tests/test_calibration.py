@@ -13,7 +13,7 @@ import drivers
 from calib import Calibration, load, save
 from calib import calibrate as cal
 from calib.line_time import led_edges, line_time_from_led
-from calib.time_sync import sync_from_content, sync_from_triggers
+from calib.time_sync import refine_sync_per_pixel, sync_from_content, sync_from_triggers
 from drivers.interface import decode_packets
 from drivers.sim import ClockModel, EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig, SyncConfig
 from rig.cli import main
@@ -60,16 +60,21 @@ def test_sync_needs_triggers_that_match_frames():
         sync_from_triggers(frames_ns, np.arange(20), triggers)
 
 
-def test_content_based_sync_without_triggers():
+@pytest.mark.parametrize("scene, speed, seconds, fine_limit_us", [("objects", 400, 2.0, 3000),
+                                                                     ("translate", 1500, 1.0, 1000)])
+def test_content_based_sync_without_triggers(scene, speed, seconds, fine_limit_us):
     config = SimConfig(rs=RSCameraConfig(width=320, height=180), events=EventCameraConfig(width=320, height=180),
-                       scene=SceneConfig(name="objects"), sync=SyncConfig(enabled=False), seed=2)
-    rig, frames, cd, triggers = _simulate(config, 2.0)
+                       scene=SceneConfig(name=scene, speed=speed), sync=SyncConfig(enabled=False), seed=2)
+    rig, frames, cd, triggers = _simulate(config, seconds)
     assert len(triggers) == 0
-    result = sync_from_content(frames, cd["t"], cd["y"], event_height=180)
-    mid = config.clock.ev_us(1.0)
-    error = abs(result.offset_us + mid - _truth_rs_us(config.clock, mid))
-    print(f"\ncontent-based sync: offset error {error / 1000:.2f} ms (target 1 ms, not yet met)")
-    assert error < 50_000  # within one frame period; the 1 ms target is open work
+    coarse = sync_from_content(frames, cd["t"], cd["y"], event_height=180)
+    fine = refine_sync_per_pixel(frames, cd, np.linalg.inv(rig.event_from_rs), (320, 180), coarse)
+    mid = config.clock.ev_us(seconds / 2)
+    truth = _truth_rs_us(config.clock, mid) - mid
+    coarse_error, fine_error = abs(coarse.offset_us - truth), abs(fine.offset_us - truth)
+    print(f"\ncontent-based sync, {scene} at {speed} px/s: offset error {coarse_error / 1000:.2f} ms by row bands, "
+          f"{fine_error / 1000:.2f} ms pixel by pixel with the homography (target 1 ms)")
+    assert coarse_error < 50_000 and fine_error <= fine_limit_us  # 1 ms holds for fast motion only (hysteresis)
 
 
 def test_line_time_from_blinking_led():

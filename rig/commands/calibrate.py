@@ -55,6 +55,17 @@ def _plot(args, name: str) -> Path | None:
     return None if args.no_plots else args.out.with_suffix(f".{name}.png")
 
 
+def _known_homography(out: Path, data):
+    """The homography already in the calibration file being updated, if it is for this rig's sizes."""
+    from calib.calibration import load
+
+    if not out.exists():
+        return None
+    calibration = load(out)
+    same_rig = tuple(calibration.rs_size) == data.rs_size and tuple(calibration.event_size) == data.event_size
+    return calibration.homography_event_to_rs if same_rig else None
+
+
 def run_step(args: argparse.Namespace) -> int:
     from calib import calibrate as cal
     from calib import plots
@@ -62,8 +73,15 @@ def run_step(args: argparse.Namespace) -> int:
 
     data = cal.load_session_data(args.session)
     sync = line = homography = None
+    known = _known_homography(args.out, data)
     if args.step in ("sync", "all", "line-time", "homography"):
-        sync = cal.calibrate_sync(data, channel=args.channel)
+        sync = cal.calibrate_sync(data, channel=args.channel, homography_event_to_rs=known)
+        if sync.method == "content" and args.step == "all":
+            # No triggers: the board gives the homography from the coarse sync (its poses are held
+            # still for a second), and the homography then refines the sync pixel by pixel.
+            homography, _ = cal.calibrate_homography(data, sync, board=BoardSpec.parse(args.board),
+                                                     method=args.method)
+            sync = cal.calibrate_sync(data, homography_event_to_rs=homography.homography_event_to_rs)
         print(f"sync ({sync.method}): t_rs = {sync.scale:.9f} * t_event + {sync.offset_us:.1f} us; "
               f"drift {sync.drift_ppm:.3f} ppm; {sync.pairs} pairs, residual RMS {sync.residual_rms_us:.2f} us; "
               f"unpaired frames {sync.unpaired_frames or 'none'}, unpaired edges {sync.unpaired_triggers}")
