@@ -12,7 +12,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -41,7 +40,7 @@ class SessionReader:
         self._reader = SeekingReader(self._file, decoder_factories=[DecoderFactory()])
         try:
             self.summary = self._reader.get_summary()
-        except (McapError, ValueError, OSError, EOFError) as error:
+        except Exception as error:  # noqa: BLE001 - a damaged file makes mcap raise almost anything
             self._file.close()
             raise SessionError(f"{self.path}: session is truncated or corrupt ({type(error).__name__}); "
                                f"`rig recover {self.path} --out fixed.mcap` salvages its complete chunks") from None
@@ -77,8 +76,8 @@ class SessionReader:
             try:
                 for record in self._reader.iter_metadata():
                     out[record.name] = {k: _json_or_text(v) for k, v in record.metadata.items()}
-            except McapError as error:
-                raise SessionError(f"{self.path}: cannot read metadata: {error}") from None
+            except Exception as error:  # noqa: BLE001 - see _corrupt
+                raise _corrupt(self.path, "metadata", error) from None
             self._metadata = out
         return self._metadata
 
@@ -87,8 +86,8 @@ class SessionReader:
             for record in self._reader.iter_attachments():
                 if record.name == name:
                     return bytes(record.data)
-        except McapError as error:
-            raise SessionError(f"{self.path}: cannot read attachments: {error}") from None
+        except Exception as error:  # noqa: BLE001 - see _corrupt
+            raise _corrupt(self.path, "attachments", error) from None
         return None
 
     def attachment_names(self) -> list[str]:
@@ -102,8 +101,8 @@ class SessionReader:
             for _, channel, message, decoded in self._reader.iter_decoded_messages(topics=topics,
                                                                                   log_time_order=False):
                 yield channel.topic, message, decoded
-        except McapError as error:
-            raise SessionError(f"{self.path}: corrupt data: {error}") from None
+        except Exception as error:  # noqa: BLE001 - see _corrupt
+            raise _corrupt(self.path, "data", error) from None
 
     def frames(self) -> Iterator[RSFrame]:
         """RS frames in recording order."""
@@ -121,14 +120,31 @@ class SessionReader:
 
     def packets(self) -> Iterator[EventPacket]:
         """Event packets in recording order."""
-        for _, _, decoded in self._decoded([messages.EVENTS_TOPIC]):
-            yield messages.packet_from_message(decoded)
+        for _, message, decoded in self._decoded([messages.EVENTS_TOPIC]):
+            try:
+                packet = messages.packet_from_message(decoded)
+            except (ValueError, TypeError, AttributeError) as error:
+                raise SessionError(f"{self.path}: bad event packet at log time {message.log_time}: {error}") from None
+            yield packet
 
     def truth_images(self) -> Iterator[tuple[int, np.ndarray]]:
         """Simulated sessions: (RS-clock time in ns, float32 GS image in [0, 1])."""
-        for _, _, decoded in self._decoded([messages.TRUTH_IMAGE_TOPIC]):
-            image = messages.image_from_message(decoded).astype(np.float32) / 65535.0
+        for _, message, decoded in self._decoded([messages.TRUTH_IMAGE_TOPIC]):
+            try:
+                image = messages.image_from_message(decoded).astype(np.float32) / 65535.0
+            except (ValueError, TypeError, AttributeError) as error:
+                raise SessionError(f"{self.path}: bad truth image at log time {message.log_time}: {error}") from None
             yield messages.stamp_ns(decoded.header.stamp), image
+
+
+def _corrupt(path: Path, part: str, error: Exception) -> SessionError:
+    """A damaged file makes the mcap library raise almost anything (struct, Unicode, zstd, key errors):
+    whatever it is, the user gets one line naming the file; our own errors pass through unchanged."""
+    if isinstance(error, SessionError):
+        return error
+    detail = str(error).splitlines()[0][:120] if str(error) else ""
+    return SessionError(f"{path}: session {part} is corrupt ({type(error).__name__}{': ' + detail if detail else ''}); "
+                        f"`rig recover {path} --out fixed.mcap` salvages its complete chunks")
 
 
 def _json_or_text(value: str):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -39,6 +40,15 @@ class SceneConfig:
     blink_hz: float = 4.0
     led_hz: float = 200.0
 
+    def __post_init__(self) -> None:
+        from drivers.sim.scenes import SCENES
+        from drivers.sim.textures import TEXTURES
+
+        if self.name not in SCENES:
+            raise ValueError(f"unknown scene {self.name!r}; known: {', '.join(SCENES)}")
+        if self.texture not in TEXTURES:
+            raise ValueError(f"unknown texture {self.texture!r}; known: {', '.join(TEXTURES)}")
+
 
 @dataclass(frozen=True)
 class SimConfig:
@@ -61,17 +71,66 @@ class SimConfig:
         kwargs = {}
         for key, value in data.items():
             if key in parts:
-                sub = dict(value)
+                if not isinstance(value, dict):
+                    raise ValueError(f"[{key}] must be a table of settings")
+                sub = {name: _checked(key, name, v, parts[key]) for name, v in value.items()}
                 if key == "rs" and "readout" in sub:
                     sub["readout"] = ReadoutDirection(sub["readout"])
                 if key == "events" and "offset_px" in sub:
                     sub["offset_px"] = tuple(sub["offset_px"])
                 kwargs[key] = parts[key](**sub)
             elif key == "seed":
-                kwargs[key] = int(value)
+                if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value < 2**63:
+                    raise ValueError("seed must be a non-negative integer")
+                kwargs[key] = value
             else:
                 raise ValueError(f"SimConfig: unknown key {key!r}")
         return cls(**kwargs)
+
+
+_POSITIVE = {"width", "height", "fps", "line_time_ns", "exposure_ns", "scale", "packet_us", "dt_min_us", "dt_max_us",
+             "max_step", "speed", "blink_hz", "led_hz", "c_pos", "c_neg"}
+_NON_NEGATIVE = {"full_well_e", "read_noise_dn", "blur_samples", "c_sigma", "refractory_us", "background_hz",
+                 "jitter_us", "host_latency_ns"}
+_PROBABILITY = {"drop_trigger_prob", "drop_frame_prob"}
+_MAX_PIXELS = 16384
+
+
+def _checked(table: str, name: str, value, cls):
+    """A config value of the field's type and range, or a ValueError naming [table] name."""
+    fields = {f.name: str(f.type) for f in dataclasses.fields(cls)}
+    if name not in fields:
+        raise ValueError(f"[{table}] has no setting {name!r}; known: {', '.join(sorted(fields))}")
+    kind = fields[name]
+    where = f"[{table}] {name}"
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ValueError(f"{where} must be true or false")
+    elif kind == "int":
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ValueError(f"{where} must be an integer")
+    elif kind == "float":
+        if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
+            raise ValueError(f"{where} must be a number")
+    elif kind.startswith("tuple"):
+        if not isinstance(value, list | tuple) or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                                                          and math.isfinite(v) for v in value):
+            raise ValueError(f"{where} must be a list of numbers")
+    elif not isinstance(value, str):
+        raise ValueError(f"{where} must be a string")
+    if name in _POSITIVE and not value > 0:
+        raise ValueError(f"{where} must be positive")
+    if name in _NON_NEGATIVE and not value >= 0:
+        raise ValueError(f"{where} must not be negative")
+    if name in _PROBABILITY and not 0 <= value <= 1:
+        raise ValueError(f"{where} must be a probability in [0, 1]")
+    if kind.startswith("tuple") and len(value) != 2:
+        raise ValueError(f"{where} must be two numbers")
+    if name in ("width", "height") and value > _MAX_PIXELS:
+        raise ValueError(f"{where} must be at most {_MAX_PIXELS} pixels")
+    if kind in ("int", "float") and not abs(value) < 1e15:
+        raise ValueError(f"{where} is out of range")
+    return value
 
 
 class SimRig:

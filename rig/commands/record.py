@@ -67,15 +67,34 @@ def add_sim_options(p: argparse.ArgumentParser) -> None:
 _LIVE_TABLES = ("lucid", "genicam", "prophesee")
 
 
-def _read_config(args: argparse.Namespace) -> dict:
-    if args.config is None:
-        return {}
+def load_rig_config(path: Path) -> dict:
+    """A rig.toml: camera tables ([lucid], [genicam], [prophesee]) and the simulated rig's, validated.
+
+    Raises:
+        RigError: unreadable, not TOML, or a setting of the wrong name, type or range (one line).
+    """
+    from drivers.sim import SimConfig
+
     try:
-        return tomllib.loads(args.config.read_text())
+        data = tomllib.loads(path.read_text())
     except OSError as error:
-        raise RigError(f"{args.config}: cannot read: {error.strerror}") from None
+        raise RigError(f"{path}: cannot read: {error.strerror}") from None
+    except UnicodeDecodeError:
+        raise RigError(f"{path}: not a text file") from None
     except tomllib.TOMLDecodeError as error:
-        raise RigError(f"{args.config}: not valid TOML: {error}") from None
+        raise RigError(f"{path}: not valid TOML: {str(error).splitlines()[0]}") from None
+    for table in _LIVE_TABLES:
+        if table in data and not isinstance(data[table], dict):
+            raise RigError(f"{path}: [{table}] must be a table of settings")
+    try:
+        SimConfig.from_dict({k: v for k, v in data.items() if k not in _LIVE_TABLES})
+    except (TypeError, ValueError) as error:
+        raise RigError(f"{path}: {error}") from None
+    return data
+
+
+def _read_config(args: argparse.Namespace) -> dict:
+    return {} if args.config is None else load_rig_config(args.config)
 
 
 def _live_options(args: argparse.Namespace, table: str, allowed: tuple[str, ...]) -> dict:

@@ -1,0 +1,135 @@
+"""Fuzzing the file parsers other than the event codecs: session MCAP files, calibration JSON, rig config TOML.
+
+Every mutated input ends either in a result (possibly partial, with a warning) or in our own typed
+error with a one-line message; never another exception. Bounded in time for the normal suite;
+`benchmarks/fuzz_long.py` runs the same properties with a large budget.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from calib.calibration import Calibration
+from drivers.interface import decode_packets
+from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig
+from rig.errors import RigError
+from rig.session_reader import SessionReader
+from rig.simulate import simulate_session
+
+CONFIG = SimConfig(rs=RSCameraConfig(width=64, height=48, fps=50, line_time_ns=100_000, exposure_ns=500_000),
+                   events=EventCameraConfig(width=60, height=50), scene=SceneConfig(name="pan", speed=300.0), seed=1)
+
+
+@pytest.fixture(scope="module")
+def session_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("fuzz") / "s.mcap"
+    simulate_session(path, CONFIG, 0.1, truth_per_frame=1, chunk_bytes=1 << 14)
+    return path
+
+
+def read_whole_session(path: Path) -> None:
+    """Everything a user's command reads from a session; raises only RigError."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with SessionReader(path) as s:
+            s.topic_counts()
+            s.metadata()
+            list(s.frames())
+            for _ in decode_packets(s.packets()):
+                pass
+            list(s.truth_images())
+
+
+def mutate(data: bytes, draw) -> bytes:
+    out = bytearray(data)
+    kind = draw(st.sampled_from(["flip", "truncate", "duplicate", "zero", "swap"]))
+    if kind == "flip":
+        for _ in range(draw(st.integers(1, 8))):
+            i = draw(st.integers(0, len(out) - 1))
+            out[i] ^= 1 << draw(st.integers(0, 7))
+    elif kind == "truncate":
+        out = out[: draw(st.integers(0, len(out) - 1))]
+    elif kind == "duplicate":
+        a = draw(st.integers(0, len(out) - 1))
+        b = draw(st.integers(a, min(len(out), a + 4096)))
+        out[b:b] = out[a:b]
+    elif kind == "zero":
+        a = draw(st.integers(0, len(out) - 1))
+        out[a:a + draw(st.integers(1, 512))] = bytes(min(512, len(out) - a))[: len(out[a:a + 512])]
+    else:
+        a, b = sorted(draw(st.integers(0, len(out) - 64)) for _ in range(2))
+        out[a:a + 32], out[b:b + 32] = out[b:b + 32], out[a:a + 32]
+    return bytes(out)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_mutated_sessions_give_results_or_typed_errors(session_file, tmp_path, data):
+    path = tmp_path / "m.mcap"
+    path.write_bytes(mutate(session_file.read_bytes(), data.draw))
+    try:
+        read_whole_session(path)
+    except RigError as error:
+        assert "\n" not in str(error)
+
+
+json_values = st.recursive(st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=True)
+                           | st.text(max_size=8), lambda inner: st.lists(inner, max_size=4)
+                           | st.dictionaries(st.text(max_size=8), inner, max_size=4), max_leaves=12)
+GOOD = {"version": 1, "rs_size": [64, 48], "event_size": [60, 50],
+        "homography_event_to_rs": [[-1, 0, 63], [0, 1, 0], [0, 0, 1]], "clock": {"scale": 1.0, "offset_us": 0.0},
+        "line_time_us": 100.0}
+
+
+@settings(max_examples=200, deadline=None)
+@given(key=st.sampled_from(sorted(GOOD)), value=json_values)
+def test_calibration_with_any_field_replaced_is_valid_or_refused(key, value):
+    data = dict(GOOD, **{key: value})
+    try:
+        calibration = Calibration.from_dict(json.loads(json.dumps(data)), "c.json")
+    except RigError as error:
+        assert str(error).startswith("c.json:") and "\n" not in str(error)
+    else:
+        assert calibration.rs_size[0] > 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(text=st.text(max_size=200))
+def test_rig_config_text_is_valid_or_refused(tmp_path_factory, text):
+    from rig.commands.record import load_rig_config
+
+    path = tmp_path_factory.mktemp("cfg") / "rig.toml"
+    path.write_text(text)
+    try:
+        load_rig_config(path)
+    except RigError as error:
+        assert "\n" not in str(error)
+
+
+toml_values = st.sampled_from(["0", "-1", "1e300", "nan", "true", '"x"', "[1, 2]", "[]", "{}", "3", "0.5",
+                               '"top_to_bottom"', "99999999"])
+
+
+@settings(max_examples=200, deadline=None)
+@given(table=st.sampled_from(["scene", "rs", "events", "clock", "sync", "lucid", "bogus"]),
+       key=st.sampled_from(["width", "height", "fps", "speed", "name", "offset_px", "c_pos", "readout", "enabled",
+                            "drop_frame_prob", "exposure_us", "nonsense"]), value=toml_values)
+def test_rig_config_settings_are_valid_or_refused(tmp_path_factory, table, key, value):
+    from drivers.sim import SimRig
+    from rig.commands.record import load_rig_config
+
+    path = tmp_path_factory.mktemp("cfg") / "rig.toml"
+    path.write_text(f"[{table}]\n{key} = {value}\n")
+    try:
+        data = load_rig_config(path)
+    except RigError as error:
+        assert str(error).startswith(str(path)) and "\n" not in str(error)
+        return
+    if table not in ("lucid", "genicam", "prophesee"):  # accepted simulated rigs must really build
+        SimRig(SimConfig.from_dict(data))
