@@ -128,7 +128,7 @@ def _checked(table: str, name: str, value, cls):
         raise ValueError(f"{where} must be two numbers")
     if name in ("width", "height") and value > _MAX_PIXELS:
         raise ValueError(f"{where} must be at most {_MAX_PIXELS} pixels")
-    if kind in ("int", "float") and not abs(value) < 1e15:
+    if kind == "int" and not abs(value) < 2**63:
         raise ValueError(f"{where} is out of range")
     return value
 
