@@ -266,3 +266,23 @@ def test_view_writes_a_rerun_recording(session, tmp_path):
     assert rows["/events/frame"] > 50 and rows["/triggers/channel_0"] == 2 * counts["/rs/image"]
     assert "rs_time" in timelines["/rs/image"] and "event_time" not in timelines["/rs/image"]
     assert {"event_time", "host_time"} <= timelines["/events/frame"] and "rs_time" not in timelines["/events/frame"]
+
+
+def test_disk_full_mid_recording_stops_cleanly_and_recovers(tmp_path):
+    # A file-size limit stands in for a full disk: writes past it fail with EFBIG, as ENOSPC would.
+    out = tmp_path / "full.mcap"
+    limit = 10_000_000  # two and a bit 4 MiB chunks
+    script = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+              f"resource.setrlimit(resource.RLIMIT_FSIZE, ({limit}, {limit})); "
+              "from rig.cli import main; sys.exit(main(sys.argv[1:]))")
+    cmd = [sys.executable, "-c", script, "simulate", "--out", str(out), "--duration", "20", "--rs-size", "160x96",
+           "--ev-size", "150x100", "--fps", "50", "--line-time-us", "50", "--exposure-us", "500"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert "cannot write" in proc.stdout + proc.stderr
+    fixed = tmp_path / "fixed.mcap"
+    recovered = subprocess.run([sys.executable, "-m", "rig.cli", "recover", str(out), "--out", str(fixed)],
+                               capture_output=True, text=True)
+    assert recovered.returncode == 0, recovered.stderr
+    with SessionReader(fixed) as s:
+        assert len(list(s.frames())) > 0 and len(list(s.packets())) > 0
