@@ -21,7 +21,7 @@ __all__ = ["export_checkpoint"]
 
 
 def export_checkpoint(checkpoint: Path, out: Path = BUNDLED_MODEL) -> Path:
-    saved = torch.load(checkpoint, map_location="cpu", weights_only=False)  # our own training output
+    saved = torch.load(checkpoint, map_location="cpu", weights_only=True)  # tensors and plain data only: no pickle code
     net = saved["network"]
     model = EvUnroll(EvUnrollConfig(channels=net["channels"], width=net["width"], depth=net["depth"],
                                     bins=net["bins"], deblur=bool(net["deblur"])))

@@ -30,9 +30,11 @@ from torch import nn
 
 from inference.layers import ChannelAttention, ConvLSTMCell, UNet, backward_warp
 
-__all__ = ["EvUnroll", "EvUnrollConfig"]
+__all__ = ["MODEL_FORMAT", "EvUnroll", "EvUnrollConfig"]
 
 _LOG_EPS = 1.0 / 255.0
+# The calling convention of prepare / at_time; `Unroller` refuses exports of another version.
+MODEL_FORMAT = 2
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,7 @@ class EvUnroll(nn.Module):
         self.contrast = nn.Parameter(torch.tensor(0.25))  # Eq. 4's C, learned
         self.refine = UNet(3 * c + 3, c + 1, w, d)
         self.log_eps = _LOG_EPS
+        self.format_version = MODEL_FORMAT
         self.config_dict = {"channels": c, "width": w, "depth": d, "bins": n, "deblur": int(config.deblur)}
 
     # --- per frame (independent of the target time) ----------------------------------------------

@@ -131,7 +131,7 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
     torch.manual_seed(config.seed)
     model = EvUnroll(EvUnrollConfig(width=config.width, depth=config.depth))
     state = {"stage": 0, "step": 0, "history": []}
-    saved = torch.load(checkpoint, weights_only=False) if checkpoint.exists() else None  # our own file only
+    saved = torch.load(checkpoint, weights_only=True) if checkpoint.exists() else None  # no pickle code
     if saved is not None:
         model.load_state_dict(saved["model"])
         state = saved["state"]

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from inference.network import MODEL_FORMAT
 from inference.physics import signed_event_sum
 from inference.representations import RSTiming, row_aligned_stack, split_stack, time_map, voxel_stack
 from rig.errors import ModelError
@@ -60,6 +61,10 @@ class Unroller:
         for needed in ("prepare", "at_time", "config_dict"):
             if not hasattr(module, needed):
                 raise ModelError(f"{path}: not an EvUnroll export (no {needed}); export it with inference.export")
+        version = int(getattr(module, "format_version", 1))
+        if version != MODEL_FORMAT:
+            raise ModelError(f"{path}: model format {version}, but this software runs format {MODEL_FORMAT}: "
+                             "re-export the checkpoint with this version's inference.export (or use the bundled model)")
         module.eval()
         return cls(module, device=device, source=str(path))
 

@@ -24,12 +24,12 @@ def test_training_runs_all_stages_and_resumes(tmp_path):
     data, run = tmp_path / "data", tmp_path / "run"
     write_split(data, "train", 2)
     checkpoint = train(data, run, TINY, log=lambda s: None)
-    saved = torch.load(checkpoint, weights_only=False)
+    saved = torch.load(checkpoint, weights_only=True)
     assert saved["state"]["stage"] == 4 and len(saved["state"]["history"]) == sum(TINY.steps_per_stage)
     assert (run / "loss.png").stat().st_size > 1000
     # A finished run resumed does nothing more; a run cut after stage 0 continues from its checkpoint.
     train(data, run, TINY, log=lambda s: None)
-    assert len(torch.load(checkpoint, weights_only=False)["state"]["history"]) == sum(TINY.steps_per_stage)
+    assert len(torch.load(checkpoint, weights_only=True)["state"]["history"]) == sum(TINY.steps_per_stage)
 
 
 def test_flow_stage_loss_decreases(tmp_path):
@@ -37,7 +37,7 @@ def test_flow_stage_loss_decreases(tmp_path):
     write_split(data, "train", 2)
     config = TrainConfig(steps_per_stage=(40, 0, 0, 0), batch=2, crop=32, width=4, depth=2, checkpoint_every=40,
                          lr=2e-3)
-    history = torch.load(train(data, run, config, log=lambda s: None), weights_only=False)["state"]["history"]
+    history = torch.load(train(data, run, config, log=lambda s: None), weights_only=True)["state"]["history"]
     losses = [h[2] for h in history]
     assert np.mean(losses[-10:]) < np.mean(losses[:10])
 

@@ -51,3 +51,17 @@ def test_colour_and_mono_inputs_keep_their_shape(tiny_model):
     with pytest.raises(ValueError, match="uint8"):
         tiny_model.correct(np.zeros((4, 4), np.float32), cd, t0_us=0, line_time_us=1, exposure_us=1,
                            target_times_us=[0])
+
+
+def test_an_export_of_another_format_is_refused(tmp_path):
+    import torch
+
+    from inference.network import EvUnroll, EvUnrollConfig
+    from rig.errors import ModelError
+
+    model = EvUnroll(EvUnrollConfig(width=4, depth=2)).eval()
+    model.format_version = 1  # as a file from an older release would say
+    path = tmp_path / "old.pt"
+    torch.jit.script(model).save(str(path))
+    with pytest.raises(ModelError, match="model format 1, but this software runs format 2"):
+        Unroller.load(path)
