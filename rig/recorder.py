@@ -78,12 +78,15 @@ class _Stream:
         self.last_item = time.monotonic()
 
     def produce(self, stop: threading.Event) -> None:
+        produced = 0
         try:
             for item in self.items:
                 now = time.monotonic()
-                if now - self.last_item > STALL_S:
-                    self.stats.gaps.append({"seconds": now - self.last_item, "after_item": self.stats.items})
+                # Between items only: a camera slow to deliver its first item is starting, not stalled.
+                if produced and now - self.last_item > STALL_S:
+                    self.stats.gaps.append({"seconds": now - self.last_item, "after_item": produced})
                 self.last_item = now
+                produced += 1
                 if stop.is_set():
                     break
                 if self.live:

@@ -286,3 +286,29 @@ def test_disk_full_mid_recording_stops_cleanly_and_recovers(tmp_path):
     assert recovered.returncode == 0, recovered.stderr
     with SessionReader(fixed) as s:
         assert len(list(s.frames())) > 0 and len(list(s.packets())) > 0
+
+
+def test_a_stalled_camera_leaves_a_recorded_gap_and_the_other_stream_goes_on(tmp_path, monkeypatch):
+    import rig.recorder
+    from drivers.sim import SimEventSource, SimFrameSource
+    from rig.recorder import record
+    from rig.session_writer import SessionWriter
+
+    monkeypatch.setattr(rig.recorder, "STALL_S", 0.3)
+    rig_ = SimRig(CONFIG)
+
+    class StallingFrames(SimFrameSource):
+        def frames(self):
+            for i, frame in enumerate(super().frames()):
+                if i == 3:
+                    time.sleep(0.6)  # the camera stops delivering for a while, then comes back
+                yield frame
+
+    writer = SessionWriter(tmp_path / "stalled.mcap")
+    with StallingFrames(rig_, DURATION) as frames, SimEventSource(rig_, DURATION) as events:
+        result = record(writer, frames, events)
+    assert len(result.frames.gaps) == 1 and result.frames.gaps[0]["after_item"] == 3
+    assert result.frames.items == len(list(rig_.frames(DURATION))) and not result.events.gaps
+    assert "frames stream gap of 0.6 s" in result.summary()
+    with SessionReader(tmp_path / "stalled.mcap") as s:
+        assert s.metadata()["recording"]["frames"]["gaps"][0]["after_item"] == 3
