@@ -28,3 +28,10 @@ def tiny_model_path(tmp_path_factory) -> Path:
     write_split(root / "data", "train", 1)
     config = TrainConfig(steps_per_stage=(4, 4, 2, 0), batch=1, crop=32, width=4, depth=2, checkpoint_every=10)
     return export_checkpoint(train(root / "data", root / "run", config, log=lambda s: None), root / "tiny.pt")
+
+
+def fuzz_budget(examples: int) -> int:
+    """Hypothesis examples for a property: the suite's bounded budget, times RIG_FUZZ_SCALE (the long fuzz run)."""
+    import os
+
+    return max(1, int(examples * float(os.environ.get("RIG_FUZZ_SCALE", "1"))))

@@ -6,6 +6,7 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import fuzz_budget
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -105,7 +106,7 @@ def _decode_quietly(data: bytes, tmp_path, name: str = "fuzz.raw"):
     return result
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=fuzz_budget(150), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(body=st.binary(max_size=4096), encoding=st.sampled_from([b"EVT3", b"EVT2", b"EVT21"]),
        width=st.integers(1, 2048), height=st.integers(1, 2048))
 def test_random_payload_never_crashes(tmp_path, body, encoding, width, height):
@@ -113,7 +114,7 @@ def test_random_payload_never_crashes(tmp_path, body, encoding, width, height):
     _decode_quietly(header + body, tmp_path)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=fuzz_budget(150), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_mutated_real_files_never_crash(prophesee_dir, tmp_path, data):
     name = data.draw(st.sampled_from(["expelliarmus__evt3_pedestrians_5000ev.raw", "tonic__sample_ncars.dat",

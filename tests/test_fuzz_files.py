@@ -12,6 +12,7 @@ import warnings
 from pathlib import Path
 
 import pytest
+from conftest import fuzz_budget
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -68,7 +69,7 @@ def mutate(data: bytes, draw) -> bytes:
     return bytes(out)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=fuzz_budget(60), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_mutated_sessions_give_results_or_typed_errors(session_file, tmp_path, data):
     path = tmp_path / "m.mcap"
@@ -87,7 +88,7 @@ GOOD = {"version": 1, "rs_size": [64, 48], "event_size": [60, 50],
         "line_time_us": 100.0}
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=fuzz_budget(200), deadline=None)
 @given(key=st.sampled_from(sorted(GOOD)), value=json_values)
 def test_calibration_with_any_field_replaced_is_valid_or_refused(key, value):
     data = dict(GOOD, **{key: value})
@@ -99,7 +100,7 @@ def test_calibration_with_any_field_replaced_is_valid_or_refused(key, value):
         assert calibration.rs_size[0] > 0
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=fuzz_budget(200), deadline=None)
 @given(text=st.text(max_size=200))
 def test_rig_config_text_is_valid_or_refused(tmp_path_factory, text):
     from rig.commands.record import load_rig_config
@@ -116,7 +117,7 @@ toml_values = st.sampled_from(["0", "-1", "1e300", "nan", "true", '"x"', "[1, 2]
                                '"top_to_bottom"', "99999999"])
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=fuzz_budget(200), deadline=None)
 @given(table=st.sampled_from(["scene", "rs", "events", "clock", "sync", "lucid", "bogus"]),
        key=st.sampled_from(["width", "height", "fps", "speed", "name", "offset_px", "c_pos", "readout", "enabled",
                             "drop_frame_prob", "exposure_us", "nonsense"]), value=toml_values)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import fuzz_budget
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from synthetic_events import random_stream
@@ -17,7 +18,7 @@ def roundtrip(tmp_path, cd, tr, encoding, width, height):
     return drivers.read_events(path)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=fuzz_budget(40), deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 3000), encoding=st.sampled_from(["EVT3", "EVT2"]),
        width=st.integers(1, 2048), height=st.integers(1, 2048),
        t0=st.sampled_from([0, 1, 4095, 1 << 24, (1 << 24) - 3, 913716224, (1 << 34) - 100]),

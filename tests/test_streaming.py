@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from conftest import fuzz_budget
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from synthetic_events import random_stream
@@ -21,7 +22,7 @@ def decode_in_pieces(payload: bytes, cuts: list[int], header) -> tuple[np.ndarra
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=fuzz_budget(25), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(name=st.sampled_from(SAMPLES), cuts=st.lists(st.integers(0, 1 << 24), max_size=12))
 def test_any_chunking_matches_whole_decode(prophesee_dir, name, cuts):
     path = prophesee_dir / name
@@ -33,7 +34,7 @@ def test_any_chunking_matches_whole_decode(prophesee_dir, name, cuts):
     np.testing.assert_array_equal(tr, whole.triggers)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=fuzz_budget(25), deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), cuts=st.lists(st.integers(0, 1 << 20), max_size=20),
        encoding=st.sampled_from(["EVT3", "EVT2"]))
 def test_any_chunking_of_synthetic_streams(tmp_path_factory, seed, cuts, encoding):
