@@ -46,7 +46,8 @@ def physics_unroll(rs_image: np.ndarray, events: np.ndarray, timing: RSTiming, t
         if unit.ndim == 3:
             delta = delta[..., None]
         gs = np.clip(np.exp(log_rs + delta) - LOG_EPS, 0, 1) * full
-        out.append(np.rint(gs).astype(rs_image.dtype))
+        # Integer images come back rounded; float images (in [0, 1]) stay as they are.
+        out.append(np.rint(gs).astype(rs_image.dtype) if rs_image.dtype.kind in "ui" else gs.astype(rs_image.dtype))
     return out
 
 

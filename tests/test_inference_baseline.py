@@ -86,3 +86,13 @@ def test_physics_baseline_beats_the_rs_input(scene):
         gains.append(psnr(out, truth) - psnr(f.image, truth))
     print(f"\nphysics baseline on {scene}: PSNR gain over the RS input {np.round(gains, 2).tolist()} dB")
     assert min(gains) > 3.0
+
+
+def test_physics_baseline_keeps_float_images_unrounded():
+    from drivers.events import EVENT_DTYPE
+    from inference.physics import physics_unroll
+    from inference.representations import RSTiming
+
+    image = np.full((4, 5), 0.4, np.float32)
+    out = physics_unroll(image, np.zeros(0, EVENT_DTYPE), RSTiming(0, 10, 100, 4), [50])[0]
+    assert out.dtype == np.float32 and np.allclose(out, 0.4, atol=1e-6)
