@@ -122,7 +122,11 @@ def write_card(model: Path, evaluation: dict) -> Path:
           f"depth {arch.get('depth')}, {arch.get('bins')} bins, {arch.get('parameters', 0) / 1e6:.2f} M parameters",
           f"- Training: {training.get('steps')} steps on simulated samples (`python -m inference.dataset --split "
           f"train`), stages flow / synthesis / refine / joint, config `{json.dumps(training.get('config', {}))}`",
-          "- Loss: Charbonnier + image-gradient term (no pretrained perceptual network offline) + flow TV.",
+          f"- Data: {training.get('samples')} simulated 192x128 samples (randomised sensor, motion, scenes; textures "
+          "and seeds disjoint from the held-out sets), crops 64 px wide at full height, horizontal flips; "
+          f"training took {(training.get('wall_s') or 0) / 60:.0f} min on 2 CPU cores",
+          "- Loss: Charbonnier + image-gradient term (no pretrained perceptual network offline) + flow TV; "
+          f"curves: `{model.with_suffix('').name}.loss.png`",
           f"- {card.get('trust', '')}", "",
           f"## Held-out evaluation ({sizes})",
           "", format_table(evaluation["sets"]), "",

@@ -37,7 +37,8 @@ def export_checkpoint(checkpoint: Path, out: Path = BUNDLED_MODEL) -> Path:
     card = {
         "model": out.name, "sha256": digest, "bytes": out.stat().st_size,
         "architecture": {**net, "parameters": sum(p.numel() for p in model.parameters())},
-        "training": {"config": saved["config"], "steps": len(history), "final_loss": final_loss},
+        "training": {"config": saved["config"], "steps": len(history), "final_loss": final_loss,
+                     "samples": saved["state"].get("samples"), "wall_s": saved["state"].get("seconds")},
         "evaluation": None,
         "trust": "TorchScript runs code when loaded: use the bundled file or files you made yourself.",
     }

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -136,6 +137,8 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
         model.load_state_dict(saved["model"])
         state = saved["state"]
     samples = load_samples(data)
+    state["samples"] = len(samples)
+    started = time.perf_counter() - state.get("seconds", 0.0)  # wall time accumulates across resumes
     while state["stage"] < len(STAGES):
         stage = STAGES[state["stage"]]
         names = _TRAINS[stage]
@@ -157,6 +160,7 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
             loss.backward()
             optimiser.step()
             state["step"] += 1
+            state["seconds"] = time.perf_counter() - started
             state["history"].append([stage, state["step"], float(loss.detach())])
             if state["step"] % config.checkpoint_every == 0 or state["step"] == steps:
                 _save(checkpoint, model, optimiser, state, config)
