@@ -8,6 +8,7 @@ error with a one-line message; never another exception. Bounded in time for the 
 from __future__ import annotations
 
 import json
+import re
 import warnings
 from pathlib import Path
 
@@ -134,3 +135,28 @@ def test_rig_config_settings_are_valid_or_refused(tmp_path_factory, table, key, 
         return
     if table not in ("lucid", "genicam", "prophesee"):  # accepted simulated rigs must really build
         SimRig(SimConfig.from_dict(data))
+
+
+# Regressions: each finding of the fuzzing, pinned down.
+
+def test_regression_invalid_utf8_in_a_session_record_is_one_line(session_file, tmp_path):
+    data = session_file.read_bytes()
+    at = data.index(b"hybrid-rig 0.1.0")  # a string inside the software metadata record
+    bad = tmp_path / "utf8.mcap"
+    bad.write_bytes(data[:at] + b"\xff\xfe" + data[at + 2:])
+    with pytest.raises(RigError) as info:
+        read_whole_session(bad)
+    assert str(bad) in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("text, problem", [('[rs]\nwidth = "wide"\n', "[rs] width must be an integer"),
+                                           ('[scene]\nname = "x"\n', "unknown scene 'x'"),
+                                           ("[events]\nc_pos = -0.2\n", "[events] c_pos must be positive"),
+                                           ("[rs]\nwidth = 100000\n", "at most 16384")])
+def test_regression_config_values_are_checked_when_read(tmp_path, text, problem):
+    from rig.commands.record import load_rig_config
+
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    with pytest.raises(RigError, match=re.escape(problem)):
+        load_rig_config(path)
