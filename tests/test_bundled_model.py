@@ -40,3 +40,21 @@ def test_bundled_model_beats_the_rs_input_on_held_out_samples(split):
     print(f"\n{split}: bundled model gains {np.mean(gains):+.2f} dB PSNR over the RS input "
           f"(min {np.min(gains):+.2f} dB, {len(gains)} GS frames)")
     assert np.mean(gains) >= 2.0 and np.median(gains) > 0
+
+
+def test_tiled_run_matches_the_whole_frame():
+    # The bundled model's receptive field is what the default overlap has to hide.
+    from inference.unroller import DEFAULT_OVERLAP
+
+    unroller = Unroller.load()
+    _, _, textures, _ = SPLITS["test-clean"]
+    sample = make_sample(random_config(2_000_950, textures=textures, size=(320, 192)))
+    rs = np.rint(sample.rs * 255).astype(np.uint8)
+    t = sample.timing
+    kwargs = dict(t0_us=t.t0_us, line_time_us=t.line_time_us, exposure_us=t.exposure_us,
+                  target_times_us=sample.targets_us[:1])
+    whole = unroller.correct(rs, sample.events, tile=None, **kwargs)[0]
+    tiled = unroller.correct(rs, sample.events, tile=128, overlap=DEFAULT_OVERLAP, **kwargs)[0]
+    diff = np.abs(whole.astype(int) - tiled.astype(int))
+    print(f"\ntiled (128 px, overlap {DEFAULT_OVERLAP}) vs whole: mean {diff.mean():.3f} DN, max {diff.max()} DN")
+    assert diff.mean() < 0.2 and diff.max() <= 2
