@@ -16,20 +16,12 @@ import numpy as np
 from drivers.interface import RSFrame
 from rig import messages
 from rig.errors import RigError
+from rig.viewer import event_image
 
 __all__ = ["GS_IMAGE_TOPIC", "OUTPUT_KINDS", "CorrectionOutputs"]
 
 GS_IMAGE_TOPIC = "/gs/image"
 OUTPUT_KINDS = ("png", "mp4", "mcap", "rerun")
-
-
-def event_image(events: np.ndarray, width: int, height: int) -> np.ndarray:
-    """RGB picture of a window's events: ON red, OFF blue, on black."""
-    img = np.zeros((height, width, 3), np.uint8)
-    on = events["p"] == 1
-    img[events["y"][on], events["x"][on], 0] = 255
-    img[events["y"][~on], events["x"][~on], 2] = 255
-    return img
 
 
 def _bgr(image: np.ndarray) -> np.ndarray:

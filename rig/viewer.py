@@ -15,10 +15,11 @@ import numpy as np
 from drivers.interface import decode_packets
 from rig.session_reader import SessionReader
 
-__all__ = ["session_to_rerun"]
+__all__ = ["event_image", "session_to_rerun"]
 
 
-def _event_image(cd: np.ndarray, width: int, height: int) -> np.ndarray:
+def event_image(cd: np.ndarray, width: int, height: int) -> np.ndarray:
+    """RGB picture of a window's events: ON red, OFF blue, on black."""
     img = np.zeros((height, width, 3), np.uint8)
     on = cd["p"] == 1
     img[cd["y"][on], cd["x"][on], 0] = 255
@@ -75,7 +76,7 @@ def session_to_rerun(session_path: str | os.PathLike, rrd_path: str | os.PathLik
                 if len(cd):
                     events = np.concatenate(pending)
                     at(last_host, "event_time", window_end * 1000)
-                    rec.log("events/frame", rr.Image(_event_image(events, d.packet.width, d.packet.height)))
+                    rec.log("events/frame", rr.Image(event_image(events, d.packet.width, d.packet.height)))
                     rec.log("events/rate", rr.Scalars([len(events) / window_us]))  # Mev/s
                     logged += 1
                     pending, window_end = [], window_end + window_us
