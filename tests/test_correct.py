@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from calib.calibration import save
+from drivers.interface import decode_packets
 from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig
 from inference.dataset import true_calibration
 from inference.pipeline import TargetTimes, correct_session
@@ -115,3 +116,41 @@ def test_model_errors_are_typed(tmp_path):
 
     with pytest.raises(ModelError, match="no such file"):
         Unroller.load(tmp_path / "missing.pt")
+
+
+def test_correct_a_capture_made_by_other_programs(tmp_path):
+    # Events as an EVT 2.0 RAW file and frames as PNGs with a times CSV, as Metavision and a frame grabber
+    # would leave them; imported, then corrected with the bundled model: the output beats the RS frames.
+    import drivers
+    from inference.evaluate import psnr
+
+    rig = SimRig(RIG)
+    frames = list(rig.frames(0.12))
+    cd = np.concatenate([d.cd for d in decode_packets(rig.event_packets(0.12))])
+    drivers.write_raw(tmp_path / "events.raw", cd, encoding="EVT2", width=100, height=70)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    rows = ["frame,exposure_start_us,exposure_us,line_time_us"]
+    for f in frames:
+        cv2.imwrite(str(folder / f"{f.frame_id:04d}.png"), f.image)
+        rows.append(f"{f.frame_id:04d}.png,{f.exposure_start_ns // 1000},{f.exposure_ns // 1000},"
+                    f"{f.line_time_ns / 1000:g}")
+    (tmp_path / "times.csv").write_text("\n".join(rows) + "\n")
+    session = tmp_path / "imported.mcap"
+    assert main(["import", "--events", str(tmp_path / "events.raw"), "--frames", str(folder), "--frame-times",
+                 str(tmp_path / "times.csv"), "--out", str(session)]) == 0
+    calib = save(true_calibration(rig), tmp_path / "calib.json")
+    out = tmp_path / "out"
+    assert main(["correct", str(session), "--calib", str(calib), "--out", str(out), "--times", "3",
+                 "--outputs", "png"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["frames"] == len(frames) and "psnr_rs" not in report  # no truth in an imported capture
+    gains = []
+    for record, frame in zip(report["per_frame"], frames, strict=True):
+        for k, t in enumerate(record["targets_us"]):
+            truth = rig.gs_image(int(round(t * 1000)))
+            gs = cv2.imread(str(out / "frames" / f"frame{record['frame']:06d}_gs{k:02d}.png"), cv2.IMREAD_GRAYSCALE)
+            gains.append(psnr(gs / 255.0, truth) - psnr(frame.image / 255.0, truth))
+    print(f"\nimported capture: bundled model gains {np.mean(gains):+.2f} dB over the RS frames "
+          f"({len(gains)} GS frames)")
+    assert np.mean(gains) > 1.0, gains
