@@ -68,8 +68,11 @@ def random_config(seed: int, *, textures: tuple[str, ...] = TRAIN_TEXTURES, nois
     exposure_ns = int(rng.uniform(200_000, 3_000_000))
     fps = min(60.0, 0.9e9 / (readout + exposure_ns))
     c_mean = rng.uniform(0.15, 0.35)
+    # Event px per RS px: half the rigs near 1:1, half down to 0.4 (a 1280x720 event sensor behind a 2880x1860
+    # RS camera with the same field is about 0.44), so the model knows events shared by several RS pixels.
+    scale = float(rng.uniform(0.9, 1.0) if rng.random() < 0.5 else np.exp(rng.uniform(np.log(0.4), np.log(0.9))))
     events = EventCameraConfig(
-        width=w, height=h, mirror="horizontal", scale=float(rng.uniform(0.95, 1.0)),
+        width=int(np.ceil(w * scale)) + 8, height=int(np.ceil(h * scale)) + 8, mirror="horizontal", scale=scale,
         rotation_deg=float(rng.uniform(-1, 1)), offset_px=(float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2))),
         c_pos=float(c_mean * rng.uniform(0.9, 1.1)), c_neg=float(c_mean * rng.uniform(0.9, 1.1)),
         c_sigma=float(rng.uniform(0.0, 0.08 if noisy else 0.03)),

@@ -125,8 +125,12 @@ def stage_loss(model: EvUnroll, stage: str, batch: tuple[torch.Tensor, ...]) -> 
     return charbonnier(image, truth) + 0.5 * gradient_loss(image, truth)
 
 
-def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=print) -> Path:  # noqa: B008
-    """Run (or resume) the staged training; returns the checkpoint path."""
+def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=print,  # noqa: B008
+          init: Path | None = None) -> Path:
+    """Run (or resume) the staged training; returns the checkpoint path.
+
+    `init`: start from another run's weights (fine-tuning on new data); ignored when resuming.
+    """
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint.pt"
     torch.manual_seed(config.seed)
@@ -136,6 +140,8 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
     if saved is not None:
         model.load_state_dict(saved["model"])
         state = saved["state"]
+    elif init is not None:
+        model.load_state_dict(torch.load(init, map_location="cpu", weights_only=True)["model"])
     samples = load_samples(data)
     state["samples"] = len(samples)
     started = time.perf_counter() - state.get("seconds", 0.0)  # wall time accumulates across resumes
@@ -207,10 +213,11 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=TrainConfig.lr)
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--init", type=Path, help="start from this checkpoint's weights (fine-tune)")
     args = parser.parse_args()
     config = TrainConfig(width=args.width, batch=args.batch, seed=args.seed, lr=args.lr,
                          **({"steps_per_stage": tuple(args.steps)} if args.steps else {}))
-    path = train(args.data, args.out, config)
+    path = train(args.data, args.out, config, init=args.init)
     print(json.dumps({"checkpoint": str(path)}))
 
 
