@@ -13,7 +13,9 @@ import os
 import time
 from pathlib import Path
 
+import mcap.writer
 import numpy as np
+import zstandard
 from mcap.writer import CompressionType
 from mcap_ros2.writer import Writer as Ros2Writer
 
@@ -26,6 +28,23 @@ __all__ = ["COMPRESSIONS", "SOFTWARE_VERSION", "SessionWriter"]
 SOFTWARE_VERSION = "hybrid-rig 0.1.0"
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 DEFAULT_CHUNK_BYTES = 4 << 20
+ZSTD_LEVEL = 1
+
+
+class _Zstd:
+    """What mcap's writer calls to compress a chunk (`zstandard.compress(data)`), at level 1.
+
+    The library compresses at zstd's default level 3; level 1 is about 1.5x faster for 4% more
+    bytes on rig data, and compression is the writer thread's main cost. The writer looks its
+    `zstandard` module up when it compresses, so this stand-in is put there; readers are unaffected.
+    """
+
+    @staticmethod
+    def compress(data: bytes) -> bytes:
+        return zstandard.compress(data, level=ZSTD_LEVEL)
+
+
+mcap.writer.zstandard = _Zstd
 
 
 class SessionWriter:
