@@ -271,7 +271,7 @@ def test_view_writes_a_rerun_recording(session, tmp_path):
 def test_disk_full_mid_recording_stops_cleanly_and_recovers(tmp_path):
     # A file-size limit stands in for a full disk: writes past it fail with EFBIG, as ENOSPC would.
     out = tmp_path / "full.mcap"
-    limit = 10_000_000  # two and a bit 4 MiB chunks
+    limit = 24_000_000  # several 4 MiB chunks: the events (slower to start than frames) are in some
     script = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
               f"resource.setrlimit(resource.RLIMIT_FSIZE, ({limit}, {limit})); "
               "from rig.cli import main; sys.exit(main(sys.argv[1:]))")
