@@ -20,7 +20,7 @@ from rig.viewer import event_image
 
 __all__ = ["GS_IMAGE_TOPIC", "OUTPUT_KINDS", "CorrectionOutputs"]
 
-GS_IMAGE_TOPIC = "/gs/image"
+GS_IMAGE_TOPIC = messages.GS_IMAGE_TOPIC
 OUTPUT_KINDS = ("png", "mp4", "mcap", "rerun")
 
 

@@ -6,6 +6,7 @@
 | /rs/readout | hybrid_rig_msgs/msg/RSReadout | each frame's timing (ours) |
 | /events | event_camera_msgs/msg/EventPacket | raw EVT 3.0 bytes as the sensor sent them, triggers included |
 | /truth/gs_image | sensor_msgs/msg/Image | simulated sessions only: sharp GS image (mono16, linear) at header.stamp |
+| /gs/image | sensor_msgs/msg/Image | `rig correct` output (its own file): GS frame at header.stamp, RS clock |
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from drivers.interface import EventPacket, ReadoutDirection, RSFrame
 
 __all__ = [
     "EVENTS_TOPIC",
+    "GS_IMAGE_TOPIC",
     "IMAGE_TOPIC",
     "MSGDEFS",
     "READOUT_TOPIC",
@@ -30,6 +32,7 @@ IMAGE_TOPIC = "/rs/image"
 READOUT_TOPIC = "/rs/readout"
 EVENTS_TOPIC = "/events"
 TRUTH_IMAGE_TOPIC = "/truth/gs_image"
+GS_IMAGE_TOPIC = "/gs/image"  # written by `rig correct` into its own corrected.mcap
 
 _SEPARATOR = "=" * 80
 _HEADER = """std_msgs/Header header"""

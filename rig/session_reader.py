@@ -127,6 +127,15 @@ class SessionReader:
                 raise SessionError(f"{self.path}: bad event packet at log time {message.log_time}: {error}") from None
             yield packet
 
+    def gs_images(self) -> Iterator[tuple[int, int, np.ndarray]]:
+        """Corrected output (`rig correct`'s corrected.mcap): (log time ns, RS-clock ns, uint8 GS image)."""
+        for _, message, decoded in self._decoded([messages.GS_IMAGE_TOPIC]):
+            try:
+                image = messages.image_from_message(decoded)
+            except (ValueError, TypeError, AttributeError) as error:
+                raise SessionError(f"{self.path}: bad GS image at log time {message.log_time}: {error}") from None
+            yield message.log_time, messages.stamp_ns(decoded.header.stamp), image
+
     def truth_images(self) -> Iterator[tuple[int, np.ndarray]]:
         """Simulated sessions: (RS-clock time in ns, float32 GS image in [0, 1])."""
         for _, message, decoded in self._decoded([messages.TRUTH_IMAGE_TOPIC]):

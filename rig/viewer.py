@@ -32,8 +32,11 @@ def _to_u8(image: np.ndarray, bit_depth: int) -> np.ndarray:
 
 
 def session_to_rerun(session_path: str | os.PathLike, rrd_path: str | os.PathLike | None = None, *,
-                     window_us: int = 5000, spawn: bool = False) -> int:
-    """Log a session to rerun: to an .rrd file, or to a spawned viewer. Returns the number of items logged."""
+                     window_us: int = 5000, spawn: bool = False, corrected: str | os.PathLike | None = None) -> int:
+    """Log a session to rerun: to an .rrd file, or to a spawned viewer. Returns the number of items logged.
+
+    `corrected`: the corrected.mcap `rig correct` wrote for this session; its GS frames join the timelines.
+    """
     import rerun as rr
 
     session_path = Path(session_path)
@@ -80,6 +83,12 @@ def session_to_rerun(session_path: str | os.PathLike, rrd_path: str | os.PathLik
                     rec.log("events/rate", rr.Scalars([len(events) / window_us]))  # Mev/s
                     logged += 1
                     pending, window_end = [], window_end + window_us
+    if corrected is not None:
+        with SessionReader(corrected) as output:
+            for host_ns, t_ns, image in output.gs_images():
+                at(host_ns, "rs_time", t_ns)
+                rec.log("gs/image", rr.Image(image))
+                logged += 1
     rec.flush()
     rec.disconnect()
     return logged

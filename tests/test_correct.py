@@ -47,6 +47,15 @@ def test_outputs_and_report(scene, tiny_model_path, tmp_path):
     counts = {topics[k]: v for k, v in summary.statistics.channel_message_counts.items()}
     assert counts == {"/gs/image": 3 * frames} and summary.schemas[1].name == "sensor_msgs/msg/Image"
     assert (out / "correction.rrd").stat().st_size > 1000
+    # rig view puts the corrected frames on the session's timelines.
+    from rig.session_reader import SessionReader
+    from rig.viewer import session_to_rerun
+
+    with SessionReader(out / "corrected.mcap") as corrected:
+        stamps = [t for _, t, _ in corrected.gs_images()]
+    assert len(stamps) == 3 * frames and stamps == sorted(stamps)
+    plain = session_to_rerun(session, tmp_path / "plain.rrd")
+    assert session_to_rerun(session, tmp_path / "with.rrd", corrected=out / "corrected.mcap") == plain + 3 * frames
     saved = json.loads((out / "report.json").read_text())
     # The truth was rendered at the same three fractions: every frame is scored, RS and corrected.
     assert all({"psnr_rs", "psnr_corrected", "ssim_rs", "ssim_corrected"} <= set(r) for r in saved["per_frame"])
