@@ -63,6 +63,7 @@ def _side_by_side(rs: np.ndarray, corrected: np.ndarray, truth: np.ndarray) -> n
 def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None = None, times: int = 8,
              log: Callable[[str], None] = print) -> dict:
     from calib import calibrate as cal
+    from calib import plots
     from calib.calibration import load as load_calibration
     from inference.pipeline import TargetTimes, correct_session
     from inference.unroller import Unroller
@@ -88,6 +89,9 @@ def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None
     line = cal.calibrate_line_time(data, sync)
     homography, _ = cal.calibrate_homography(data, sync)
     cal.update_calibration(out / "calib.json", data, sync=sync, line=line, homography=homography)
+    plots.plot_sync(sync, out / "calib.sync.png")
+    plots.plot_line_time(line, out / "calib.line_time.png")
+    plots.plot_homography(homography, data.rs_size, out / "calib.homography.png")
     calibration = load_calibration(out / "calib.json")
     errors = calibration_errors(calibration, SimRig(calibration_rig))
     timings["calibrate_s"] = round(time.perf_counter() - t, 2)
