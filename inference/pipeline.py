@@ -13,6 +13,7 @@ report has PSNR and SSIM of the RS input and of the output against it.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import time
@@ -190,7 +191,7 @@ def correct_session(session_path: str | os.PathLike, calibration: Calibration | 
         truth = _truth_by_time(session)
         total = counts["/rs/image"]
         wanted = range(total)[frames]
-        selected = (f for k, f in enumerate(session.frames()) if k in wanted)
+        selected = itertools.islice(session.frames(), wanted.start, wanted.stop, wanted.step)
         results, skipped = [], []
         writer = CorrectionOutputs(out_dir, outputs, fps=video_fps)
         try:

@@ -163,3 +163,13 @@ def test_correct_a_capture_made_by_other_programs(tmp_path):
     print(f"\nimported capture: bundled model gains {np.mean(gains):+.2f} dB over the RS frames "
           f"({len(gains)} GS frames)")
     assert np.mean(gains) > 1.0, gains
+
+
+def test_frame_selection_and_fractions(scene, tiny_model_path, tmp_path):
+    session, calib = scene
+    report = correct_session(session, calib, tmp_path / "out", times=TargetTimes.parse("0,1"), frames=slice(1, 3),
+                             model=tiny_model_path, outputs=("png",))
+    assert [r["frame"] for r in report["per_frame"]] == [1, 2]
+    for r in report["per_frame"]:
+        start, end = r["targets_us"]
+        assert abs((end - start) - (63 * 100 + 1000)) < 1e-3  # the readout window: (H - 1) line times + exposure
