@@ -122,9 +122,12 @@ def write_card(model: Path, evaluation: dict) -> Path:
           f"depth {arch.get('depth')}, {arch.get('bins')} bins, {arch.get('parameters', 0) / 1e6:.2f} M parameters",
           f"- Training: {training.get('steps')} steps on simulated samples (`python -m inference.dataset --split "
           f"train`), stages flow / synthesis / refine / joint, config `{json.dumps(training.get('config', {}))}`",
-          f"- Data: {training.get('samples')} simulated 192x128 samples (randomised sensor, motion, scenes; textures "
-          "and seeds disjoint from the held-out sets), crops 64 px wide at full height, horizontal flips; "
-          f"training took {(training.get('wall_s') or 0) / 60:.0f} min on 2 CPU cores",
+          f"- Data: {training.get('samples')} simulated 192x128 samples (randomised sensor, motion, scenes, event "
+          "sensors from 0.4 to 1 event px per RS px; textures and seeds disjoint from the held-out sets), crops 64 px "
+          f"wide at full height, horizontal flips; {(training.get('wall_s') or 0) / 60:.0f} min on 2 CPU cores"
+          + (f", starting from a run of {init['steps']} steps on "
+             f"{init.get('data') or str(init['samples']) + ' samples'} ({init['seconds'] / 60:.0f} min)"
+             if (init := training.get("init")) else ""),
           "- Loss: Charbonnier + image-gradient term (no pretrained perceptual network offline) + flow TV; "
           f"curves: `{model.with_suffix('').name}.loss.png`",
           f"- {card.get('trust', '')}", "",

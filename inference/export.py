@@ -38,7 +38,8 @@ def export_checkpoint(checkpoint: Path, out: Path = BUNDLED_MODEL) -> Path:
         "model": out.name, "sha256": digest, "bytes": out.stat().st_size,
         "architecture": {**net, "parameters": sum(p.numel() for p in model.parameters())},
         "training": {"config": saved["config"], "steps": len(history), "final_loss": final_loss,
-                     "samples": saved["state"].get("samples"), "wall_s": saved["state"].get("seconds")},
+                     "samples": saved["state"].get("samples"), "wall_s": saved["state"].get("seconds"),
+                     "init": saved["state"].get("init")},
         "evaluation": None,
         "trust": "TorchScript runs code when loaded: use the bundled file or files you made yourself.",
     }

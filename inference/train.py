@@ -141,7 +141,13 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
         model.load_state_dict(saved["model"])
         state = saved["state"]
     elif init is not None:
-        model.load_state_dict(torch.load(init, map_location="cpu", weights_only=True)["model"])
+        start = torch.load(init, map_location="cpu", weights_only=True)
+        model.load_state_dict(start["model"])
+        earlier = start["state"]
+        # What the starting weights cost, for the model card (earlier fine-tunes included).
+        state["init"] = {"from": str(init), "steps": len(earlier["history"]) + earlier.get("init", {}).get("steps", 0),
+                         "samples": earlier.get("samples"),
+                         "seconds": earlier.get("seconds", 0.0) + earlier.get("init", {}).get("seconds", 0.0)}
     samples = load_samples(data)
     state["samples"] = len(samples)
     started = time.perf_counter() - state.get("seconds", 0.0)  # wall time accumulates across resumes
