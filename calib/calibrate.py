@@ -7,21 +7,29 @@ keeping what is already there for the other parts.
 
 from __future__ import annotations
 
+import dataclasses
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from calib.calibration import Calibration, load, save
 from calib.homography import BoardSpec, HomographyResult, blink_views, detect_board, fit_homography
-from calib.line_time import LineTimeResult, led_edges, line_time_from_led
-from calib.time_sync import SyncResult, refine_sync_per_pixel, sync_from_content, sync_from_triggers
+from calib.line_time import LineTimeResult, band_edges_rs_us, led_edges, line_time_from_led
+from calib.time_sync import (
+    SyncResult,
+    refine_sync_per_pixel,
+    sync_from_bands,
+    sync_from_content,
+    sync_from_host_clock,
+    sync_from_triggers,
+)
 from drivers.interface import RSFrame, decode_packets
 from rig.errors import CalibrationError
 
-__all__ = ["SessionData", "calibrate_homography", "calibrate_line_time", "calibrate_sync", "load_session_data",
-           "split_bursts", "update_calibration"]
+__all__ = ["SessionData", "calibrate_homography", "calibrate_line_time", "calibrate_sync", "fold_row0_offset",
+           "load_session_data", "split_bursts", "update_calibration"]
 
 _FAST_BURSTS_S = 0.05  # bursts closer than this are an LED; a blinking monitor is slower
 
@@ -33,6 +41,9 @@ class SessionData:
     cd: np.ndarray
     triggers: np.ndarray
     event_size: tuple[int, int]
+    # Per event packet with events: host receive time and its last event's time (event clock), in us.
+    packet_host_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    packet_end_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def rs_size(self) -> tuple[int, int]:
@@ -53,7 +64,10 @@ def load_session_data(path: str | os.PathLike) -> SessionData:
     cd = np.concatenate([d.cd for d in decoded])
     triggers = np.concatenate([d.triggers for d in decoded])
     size = (decoded[0].packet.width, decoded[0].packet.height)
-    return SessionData(Path(path), frames, cd[np.argsort(cd["t"], kind="stable")], triggers, size)
+    timed = [d for d in decoded if len(d.cd) and d.packet.host_time_ns > 0]
+    return SessionData(Path(path), frames, cd[np.argsort(cd["t"], kind="stable")], triggers, size,
+                       packet_host_us=np.array([d.packet.host_time_ns / 1e3 for d in timed]),
+                       packet_end_us=np.array([float(d.cd["t"].max()) for d in timed]))
 
 
 def split_bursts(cd: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -80,10 +94,43 @@ def calibrate_sync(data: SessionData, *, channel: int | None = None,
     ids = np.array([f.frame_id for f in data.frames])
     if len(data.triggers) >= 6:
         return sync_from_triggers(starts, ids, data.triggers, channel=channel)
-    coarse = sync_from_content(data.frames, data.cd["t"], data.cd["y"], event_height=data.event_size[1])
+    host = sync_from_host_clock(data.frames, data.packet_host_us, data.packet_end_us)
+    # The host clock both streams were received on gives the offset to a few milliseconds (USB and
+    # driver latency): the content searches go around it, not across seconds of periodic blinking.
+    coarse = sync_from_content(data.frames, data.cd["t"], data.cd["y"], event_height=data.event_size[1],
+                               **({"center_us": host.offset_us, "search_us": 100_000.0} if host else {}))
+    # A calibration session's blinking board and LED leave row bands in the frames and bursts in the
+    # events: the most precise sync without a trigger wire (about a line time).
+    # An LED's bands repeat every LED period, so the search stays within half a period of the host-clock
+    # estimate (which needs the two cameras' latencies to differ by less: 2.5 ms at 200 Hz).
+    band_times, band_polarity = band_edges_rs_us(data.frames)
+    led_times, led_polarity = split_bursts(data.cd)["led"]
+    if host is not None and len(band_times) >= 6 and len(led_times) >= 6:
+        rising = np.sort(led_times[led_polarity == 1])
+        period = float(np.median(np.diff(rising))) if len(rising) > 1 else 0.0
+        try:
+            bands = sync_from_bands(band_times, band_polarity, led_times, led_polarity, host,
+                                    search_us=0.45 * period)
+        except CalibrationError:
+            bands = None
+        if bands is not None and bands.pairs >= 6:
+            return bands
     if homography_event_to_rs is None or len(data.frames) < 8:
         return coarse
     return refine_sync_per_pixel(data.frames, data.cd, homography_event_to_rs, data.event_size, coarse)
+
+
+def fold_row0_offset(sync: SyncResult, line: LineTimeResult) -> tuple[SyncResult, LineTimeResult]:
+    """Without triggers, the LED fit's row-0 offset is the rest of the sync error: move it into the clock.
+
+    With a trigger wire the sync marks true exposure starts and the row-0 offset is the camera's own
+    error; without one the two cannot be told apart, and what correction needs is events aligned with
+    the frames as reported, so the whole offset goes into the clock model.
+    """
+    if sync.method == "triggers":
+        return sync, line
+    return (dataclasses.replace(sync, offset_us=sync.offset_us + line.row0_offset_us, method=f"{sync.method}+led"),
+            dataclasses.replace(line, row0_offset_us=0.0))
 
 
 def calibrate_line_time(data: SessionData, sync: SyncResult) -> LineTimeResult:

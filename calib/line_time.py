@@ -17,7 +17,7 @@ import numpy as np
 
 from rig.errors import CalibrationError
 
-__all__ = ["LineTimeResult", "led_edges", "line_time_from_led"]
+__all__ = ["LineTimeResult", "band_edges_rs_us", "led_edges", "line_time_from_led"]
 
 
 @dataclass
@@ -76,6 +76,29 @@ def _band_edges(profile: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     idx = np.flatnonzero((s[:-1] < 0) != (s[1:] < 0))
     frac = s[idx] / (s[idx] - s[idx + 1])
     return idx + frac, (s[idx + 1] > 0).astype(int)
+
+
+def band_edges_rs_us(frames: list, *, line_time_us: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """RS-clock times (us) and polarities of the light steps the frames show as row bands.
+
+    A whole-view light step (a blinking monitor or LED) during a readout makes a band edge at the row
+    whose mid-exposure is the step's time: start + E / 2 + L * row, with L the reported line time.
+    """
+    times, polarity = [], []
+    for frame in frames:
+        line = line_time_us or frame.line_time_ns / 1e3
+        img = frame.image.astype(np.float64)
+        img = img if img.ndim == 2 else img.mean(-1)
+        positions, rising = _band_edges(img.mean(axis=1))
+        if frame.readout.value == "bottom_to_top":
+            positions = (frame.height - 1) - positions
+        # Only edges well inside the frame: near the top or bottom row a band edge is ambiguous.
+        inner = (positions > 2) & (positions < frame.height - 3)
+        base = frame.exposure_start_ns / 1e3 + frame.exposure_ns / 2e3
+        times.extend(base + line * positions[inner])
+        polarity.extend(rising[inner])
+    order = np.argsort(times)
+    return np.asarray(times, np.float64)[order], np.asarray(polarity, int)[order]
 
 
 def line_time_from_led(frames: list, edge_times_rs_us: np.ndarray, edge_polarity: np.ndarray, *,

@@ -20,7 +20,8 @@ import numpy as np
 
 from rig.errors import CalibrationError
 
-__all__ = ["SyncResult", "refine_sync_per_pixel", "sync_from_content", "sync_from_triggers"]
+__all__ = ["SyncResult", "refine_sync_per_pixel", "sync_from_bands", "sync_from_content", "sync_from_host_clock",
+           "sync_from_triggers"]
 
 
 @dataclass
@@ -116,8 +117,25 @@ def sync_from_triggers(frame_start_ns: np.ndarray, frame_ids: np.ndarray, trigge
                       residuals_us=residual.tolist())
 
 
+def sync_from_host_clock(frames: list, packet_host_us: np.ndarray, packet_end_us: np.ndarray) -> SyncResult | None:
+    """Offset from the host clock both streams arrived on: good to the difference of their latencies (ms).
+
+    host = last event time of a packet + A (event clock) and host = readout end of a frame + B (RS
+    clock), each up to its transfer latency, so t_rs = t_event + A - B. Medians keep it robust to
+    late deliveries. None when the session carries no host times (an import, for example).
+    """
+    frame_host = np.array([f.host_time_ns / 1e3 for f in frames if f.host_time_ns > 0])
+    frame_end = np.array([f.readout_end_ns / 1e3 for f in frames if f.host_time_ns > 0])
+    if len(frame_host) < 3 or len(packet_host_us) < 3:
+        return None
+    a = float(np.median(np.asarray(packet_host_us) - np.asarray(packet_end_us)))
+    b = float(np.median(frame_host - frame_end))
+    return SyncResult(scale=1.0, offset_us=a - b, method="host clock", pairs=int(min(len(frame_host),
+                                                                                      len(packet_host_us))))
+
+
 def sync_from_content(frames: list, event_times_us: np.ndarray, event_rows: np.ndarray, *, event_height: int,
-                      search_us: float = 2e6, bands: int = 8) -> SyncResult:
+                      search_us: float = 2e6, bands: int = 8, center_us: float | None = None) -> SyncResult:
     """Offset from frame-to-frame change against event activity, per row band (no triggers needed).
 
     Each pair of consecutive frames gives, for each band of rows, the mean absolute change over
@@ -130,7 +148,8 @@ def sync_from_content(frames: list, event_times_us: np.ndarray, event_rows: np.n
         frames: consecutive RSFrames of one capture.
         event_times_us, event_rows: times (event clock, sorted) and rows of the CD events.
         event_height: event sensor height in pixels.
-        search_us: half-width of the searched offsets around the alignment of the two starts.
+        search_us: half-width of the searched offsets around `center_us` (default: the offset that
+            aligns the first frame with the first event).
     """
     if len(frames) < 4 or len(event_times_us) < 1000:
         raise CalibrationError("content-based sync needs at least 4 frames and some motion in view")
@@ -153,7 +172,7 @@ def sync_from_content(frames: list, event_times_us: np.ndarray, event_rows: np.n
     t_ev = np.asarray(event_times_us, np.float64)[order]
     ev_band = np.minimum((np.asarray(event_rows)[order].astype(np.int64) * bands) // event_height, bands - 1)
     per_band = [t_ev[ev_band == b] for b in range(bands)]
-    coarse = lo_t[0] - t_ev[0]
+    coarse = lo_t[0] - t_ev[0] if center_us is None else center_us
 
     def score(offset: float, flipped: bool) -> float:
         counts = np.empty(len(lo_t))
@@ -248,3 +267,41 @@ def refine_sync_per_pixel(frames: list, cd: np.ndarray, homography_event_to_rs: 
     return SyncResult(scale=1.0, offset_us=best, method="content-per-pixel", pairs=len(frames) - 1,
                       residual_rms_us=0.0)
 
+
+
+def sync_from_bands(band_times_rs_us: np.ndarray, band_polarity: np.ndarray, edge_times_us: np.ndarray,
+                    edge_polarity: np.ndarray, coarse: SyncResult, *, search_us: float = 200_000.0,
+                    bin_us: float = 100.0) -> SyncResult:
+    """Offset from light steps seen by both cameras: RS row bands against event bursts (no triggers needed).
+
+    Each step (a blinking monitor or LED) is one RS-clock time from the band it leaves in a frame
+    (`calib.line_time.band_edges_rs_us`) and one event-clock time from the burst of events it causes
+    (`calib.line_time.led_edges`). Every same-polarity pair within `search_us` of the coarse offset
+    votes for its difference; the offset most pairs agree on wins (an LED alone is periodic, so its
+    votes tie every period; the slower, irregular monitor blinks break the tie), refined by the
+    median of the pairs that agree with it. Precision is about a line time; drift is taken as zero.
+    """
+    votes = []
+    for pol in (0, 1):
+        bands = np.asarray(band_times_rs_us)[np.asarray(band_polarity) == pol]
+        edges = np.asarray(edge_times_us, np.float64)[np.asarray(edge_polarity) == pol]
+        if not len(bands) or not len(edges):
+            continue
+        for t in bands:
+            lo, hi = np.searchsorted(edges, [t - coarse.offset_us - search_us, t - coarse.offset_us + search_us])
+            votes.append(t - edges[lo:hi])
+    votes = np.concatenate(votes) if votes else np.zeros(0)
+    if len(votes) < 4:
+        raise CalibrationError("no light steps seen by both cameras (blinking board or LED) to sync on")
+    lo = coarse.offset_us - search_us
+    counts = np.bincount(((votes - lo) // bin_us).astype(np.int64))
+    # Neighbouring bins together, so a peak split across a bin edge still wins.
+    smooth = counts + np.r_[counts[1:], 0] + np.r_[0, counts[:-1]]
+    peak = lo + (int(np.argmax(smooth)) + 0.5) * bin_us
+    agree = votes[np.abs(votes - peak) <= 1.5 * bin_us]
+    if len(agree) < 3:
+        raise CalibrationError("light steps in the frames and in the events do not line up")
+    offset = float(np.median(agree))
+    residual = agree - offset
+    return SyncResult(scale=1.0, offset_us=offset, method="bands", pairs=int(len(agree)),
+                      residual_rms_us=float(np.sqrt(np.mean(residual**2))))

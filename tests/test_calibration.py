@@ -125,6 +125,25 @@ def test_homography_meets_the_target_with_the_mirror_flip(calibration_session):
     assert rms_covered <= 0.2 and rms_frame <= 0.2
 
 
+def test_calibrate_all_without_trigger_wire(tmp_path, capsys):
+    # No ExposureActive wire: the host clock gives the offset to a few ms, the blinking LED's bands against
+    # its event bursts pin it to about a line time, and the LED fit's row-0 offset goes into the clock.
+    path = tmp_path / "untriggered.mcap"
+    config = SimConfig(rs=dataclasses.replace(RSCameraConfig(), exposure_ns=150_000),
+                       scene=SceneConfig(name="calibration"), sync=SyncConfig(enabled=False), seed=5)
+    simulate_session(path, config, 7.0, truth_per_frame=0)
+    out = tmp_path / "calib.json"
+    assert main(["calibrate", "all", str(path), "--out", str(out), "--no-plots"]) == 0
+    assert "sync (bands+led)" in capsys.readouterr().out
+    from rig.demo import calibration_errors
+
+    errors = calibration_errors(load(out), SimRig(config))
+    print(f"\nwithout triggers: sync offset error {errors['sync_offset_error_us']:.0f} us (drift taken as zero), "
+          f"line time {errors['line_time_error_pct']:.4f}%, homography {errors['homography_rms_px']:.3f} px RMS")
+    assert errors["sync_offset_error_us"] <= 1000 and errors["line_time_error_pct"] <= 0.2
+    assert errors["homography_rms_px"] <= 0.2
+
+
 def test_calibrate_all_end_to_end(calibration_session, tmp_path, capsys):
     path, rig = calibration_session
     out = tmp_path / "calib.json"

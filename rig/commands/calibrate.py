@@ -89,6 +89,9 @@ def run_step(args: argparse.Namespace) -> int:
             plots.plot_sync(sync, path)
     if args.step in ("line-time", "all"):
         line = cal.calibrate_line_time(data, sync)
+        if args.step == "all" and sync.method != "triggers":
+            sync, line = cal.fold_row0_offset(sync, line)
+            print(f"sync ({sync.method}): offset {sync.offset_us:.1f} us after the LED fit")
         print(f"line time: {line.line_time_us:.4f} us (row-0 offset {line.row0_offset_us:.2f} us) from "
               f"{line.edges_used} LED edges, residual {line.residual_rms_rows:.3f} rows")
         if line.disagreement is not None and abs(line.disagreement) > 0.01:
