@@ -13,6 +13,7 @@ report has PSNR and SSIM of the RS input and of the output against it.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import os
@@ -143,6 +144,40 @@ def frame_events(frames: Iterator[RSFrame], packets, calibration: Calibration, *
         yield frame, in_window, t0
 
 
+def session_clock(session: SessionReader, event_session: SessionReader, calibration: Calibration, *,
+                  max_packets: int = 4000) -> tuple[Calibration, dict]:
+    """The clock model for this session: from its own trigger edges when it has them, else the calibration's.
+
+    Event cameras restart their clock when they start streaming, so a calibration session's offset
+    rarely holds for a later recording; its trigger edges (ExposureActive wired to Trigger In) give
+    this session's own. Only the first `max_packets` packets are decoded for this (a few seconds).
+    """
+    from calib.time_sync import sync_from_triggers
+    from drivers.events import TRIGGER_DTYPE
+    from rig.errors import CalibrationError
+
+    ids, starts = session.exposure_starts()
+    triggers = []
+    for k, d in enumerate(decode_packets(event_session.packets())):
+        if len(d.triggers):
+            triggers.append(d.triggers)
+        if k >= max_packets or sum(int((t["p"] == 1).sum()) for t in triggers) >= 60:
+            break
+    triggers = np.concatenate(triggers) if triggers else np.zeros(0, TRIGGER_DTYPE)
+    calibrated = {"source": "calibration", "scale": calibration.clock_scale, "offset_us": calibration.clock_offset_us}
+    if int((triggers["p"] == 1).sum()) < 3:
+        return calibration, calibrated
+    try:
+        sync = sync_from_triggers(starts, ids, triggers)
+    except CalibrationError:
+        return calibration, {**calibrated, "note": "the session's trigger edges do not match its frames"}
+    first = float(np.min(triggers["t"]))
+    shift = float(calibration.event_time_to_rs_us(first) - (sync.scale * first + sync.offset_us))
+    own = {"source": "session triggers", "scale": sync.scale, "offset_us": sync.offset_us, "pairs": sync.pairs,
+           "residual_rms_us": sync.residual_rms_us, "calibration_off_by_us": round(shift, 3)}
+    return dataclasses.replace(calibration, clock_scale=sync.scale, clock_offset_us=sync.offset_us), own
+
+
 def _truth_by_time(session: SessionReader) -> list[tuple[int, np.ndarray]]:
     return sorted(session.truth_images(), key=lambda item: item[0]) if \
         session.topic_counts().get("/truth/gs_image", 0) else []
@@ -184,6 +219,12 @@ def correct_session(session_path: str | os.PathLike, calibration: Calibration | 
         first_frame = next(session.frames())
         first_packet = next(event_session.packets())
         check_calibration(calibration, first_frame, (first_packet.width, first_packet.height), calibration_source)
+        with SessionReader(session_path) as trigger_session:
+            calibration, clock = session_clock(session, trigger_session, calibration)
+        if abs(clock.get("calibration_off_by_us", 0.0)) > 1000:
+            warnings.warn(f"{session_path}: synced from its own trigger edges; the calibration's clock is "
+                          f"{clock['calibration_off_by_us'] / 1000:+.1f} ms off for this recording (clocks restart "
+                          "between recordings)", stacklevel=2)
         line_time_us = calibration.line_time_us or first_frame.line_time_ns / 1000.0
         if calibration.line_time_us is None:
             warnings.warn(f"{calibration_source}: no measured line time; using the camera's "
@@ -245,7 +286,8 @@ def correct_session(session_path: str | os.PathLike, calibration: Calibration | 
     report = {"session": str(session_path), "calibration": calibration_source, "model": unroller.source,
               "device": device, "frames": len(results), "skipped_frames": skipped, "gs_frames": gs_frames,
               "seconds": round(seconds, 2), "gs_frames_per_s": round(gs_frames / seconds, 3),
-              "line_time_us": line_time_us, "outputs": {k: str(v) for k, v in written.items()}, "per_frame": results}
+              "line_time_us": line_time_us, "clock": clock, "outputs": {k: str(v) for k, v in written.items()},
+              "per_frame": results}
     scored = [r for r in results if "psnr_rs" in r]
     if scored:
         for key in ("psnr_rs", "psnr_corrected", "ssim_rs", "ssim_corrected"):

@@ -97,10 +97,29 @@ def test_refuses_a_calibration_without_homography(scene, tiny_model_path, tmp_pa
              "no homography", scene, tiny_model_path)
 
 
-def test_refuses_clocks_that_do_not_overlap(scene, tiny_model_path, tmp_path):
+def test_refuses_clocks_that_do_not_overlap(tiny_model_path, tmp_path):
+    # Without a trigger wire the calibration's clock is all there is: if it is wrong, nothing lines up.
+    untriggered = dataclasses.replace(RIG, sync=dataclasses.replace(RIG.sync, enabled=False))
+    simulate_session(tmp_path / "untriggered.mcap", untriggered, 0.12, truth_per_frame=0)
+    scene = (tmp_path / "untriggered.mcap", None)
     with pytest.warns(UserWarning, match="no events in its readout window"):
         _refused(tmp_path, lambda c: dataclasses.replace(c, clock_offset_us=c.clock_offset_us + 60e6),
                  SessionError, "no frame could be corrected", scene, tiny_model_path)
+
+
+def test_a_session_with_triggers_is_synced_from_its_own(scene, tiny_model_path, tmp_path):
+    # Clocks restart between recordings: a calibration 60 s off is overridden by the session's trigger edges.
+    session, _ = scene
+    calibration = true_calibration(SimRig(RIG))
+    stale = save(dataclasses.replace(calibration, clock_offset_us=calibration.clock_offset_us + 60e6),
+                 tmp_path / "stale.json")
+    with pytest.warns(UserWarning, match="synced from its own trigger edges"):
+        report = correct_session(session, stale, tmp_path / "out", times=TargetTimes(count=2), model=tiny_model_path,
+                                 outputs=("png",))
+    assert report["clock"]["source"] == "session triggers" and not report["skipped_frames"]
+    t_event = float(calibration.rs_time_to_event_us(1.05e6))  # an event time inside the session
+    assert abs(report["clock"]["scale"] * t_event + report["clock"]["offset_us"] - 1.05e6) < 10
+    assert abs(report["clock"]["calibration_off_by_us"] - 60e6) < 100
 
 
 def test_cli_one_line_errors(scene, tmp_path, capsys):
