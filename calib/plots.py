@@ -24,7 +24,8 @@ def plot_sync(result, path: str | os.PathLike) -> None:
     r = np.asarray(result.residuals_us)
     ax.plot(r, ".", ms=4)
     ax.axhline(0, color="k", lw=0.5)
-    ax.set(xlabel="paired frame", ylabel="residual (us)",
+    paired = "paired frame" if result.method == "triggers" else "paired light step (band and event burst)"
+    ax.set(xlabel=paired, ylabel="residual (us)",
            title=f"time sync ({result.method}): drift {result.drift_ppm:.2f} ppm, RMS {result.residual_rms_us:.2f} us, "
                  f"{len(result.unpaired_frames)} unpaired frames")
     fig.tight_layout()

@@ -304,4 +304,4 @@ def sync_from_bands(band_times_rs_us: np.ndarray, band_polarity: np.ndarray, edg
     offset = float(np.median(agree))
     residual = agree - offset
     return SyncResult(scale=1.0, offset_us=offset, method="bands", pairs=int(len(agree)),
-                      residual_rms_us=float(np.sqrt(np.mean(residual**2))))
+                      residual_rms_us=float(np.sqrt(np.mean(residual**2))), residuals_us=residual.tolist())

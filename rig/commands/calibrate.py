@@ -85,7 +85,7 @@ def run_step(args: argparse.Namespace) -> int:
         print(f"sync ({sync.method}): t_rs = {sync.scale:.9f} * t_event + {sync.offset_us:.1f} us; "
               f"drift {sync.drift_ppm:.3f} ppm; {sync.pairs} pairs, residual RMS {sync.residual_rms_us:.2f} us; "
               f"unpaired frames {sync.unpaired_frames or 'none'}, unpaired edges {sync.unpaired_triggers}")
-        if sync.method == "triggers" and (path := _plot(args, "sync")):
+        if sync.residuals_us and (path := _plot(args, "sync")):  # content estimates have no residuals to show
             plots.plot_sync(sync, path)
     if args.step in ("line-time", "all"):
         line = cal.calibrate_line_time(data, sync)
