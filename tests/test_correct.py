@@ -192,3 +192,18 @@ def test_frame_selection_and_fractions(scene, tiny_model_path, tmp_path):
     for r in report["per_frame"]:
         start, end = r["targets_us"]
         assert abs((end - start) - (63 * 100 + 1000)) < 1e-3  # the readout window: (H - 1) line times + exposure
+
+
+def test_frames_become_uint8_mono_or_rgb():
+    from drivers.interface import RSFrame
+    from inference.pipeline import rs_image_u8
+
+    def frame(image, fmt, bits=8):
+        return RSFrame(image=image, pixel_format=fmt, bit_depth=bits, frame_id=0, exposure_start_ns=0,
+                       exposure_ns=1, line_time_ns=1)
+
+    mosaic = np.zeros((8, 8), np.uint8)
+    mosaic[0::2, 0::2] = 200  # the red sites of an RGGB sensor: a red scene
+    assert rs_image_u8(frame(mosaic, "bayer_rggb8"))[4, 4].tolist() == [200, 0, 0]
+    twelve = np.full((4, 4), 4095, np.uint16)
+    assert rs_image_u8(frame(twelve, "mono16", 12)).tolist() == np.full((4, 4), 255).tolist()
