@@ -8,6 +8,7 @@ time on the RS clock); the rerun recording puts RS input, window events and GS o
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import cv2
@@ -29,11 +30,13 @@ def _bgr(image: np.ndarray) -> np.ndarray:
 
 
 class CorrectionOutputs:
-    def __init__(self, out_dir: Path, kinds: tuple[str, ...] = OUTPUT_KINDS, *, fps: float = 30.0) -> None:
+    def __init__(self, out_dir: Path, kinds: tuple[str, ...] = OUTPUT_KINDS, *, fps: float = 30.0,
+                 provenance: dict | None = None) -> None:
         unknown = set(kinds) - set(OUTPUT_KINDS)
         if unknown:
             raise ValueError(f"unknown outputs {sorted(unknown)}; choose from {', '.join(OUTPUT_KINDS)}")
         self.out_dir, self.kinds, self.fps = Path(out_dir), kinds, fps
+        self.provenance = provenance or {}  # what made this output: goes into the MCAP as the `correction` record
         self.paths: dict[str, Path] = {}
         self._video = self._mcap = self._mcap_file = self._rerun = None
         self._schema = None
@@ -58,6 +61,7 @@ class CorrectionOutputs:
             self._mcap_file = open(path, "wb")  # noqa: SIM115 - closed in close()
             self._mcap = Writer(self._mcap_file, compression=CompressionType.ZSTD)
             self._schema = self._mcap.register_msgdef(messages.IMAGE_TYPE, messages.MSGDEFS[messages.IMAGE_TYPE])
+            self._mcap.add_metadata("correction", {k: json.dumps(v) for k, v in self.provenance.items()})
             self.paths["mcap"] = path
         if "rerun" in self.kinds:
             import rerun as rr

@@ -234,7 +234,9 @@ def correct_session(session_path: str | os.PathLike, calibration: Calibration | 
         wanted = range(total)[frames]
         selected = itertools.islice(session.frames(), wanted.start, wanted.stop, wanted.step)
         results, skipped = [], []
-        writer = CorrectionOutputs(out_dir, outputs, fps=video_fps)
+        writer = CorrectionOutputs(out_dir, outputs, fps=video_fps, provenance={
+            "session": str(session_path), "calibration": calibration_source, "model": unroller.source,
+            "clock": clock, "times": dataclasses.asdict(times)})
         try:
             for done, (frame, events, t0) in enumerate(frame_events(selected, event_session.packets(), calibration,
                                                                     line_time_us=line_time_us)):

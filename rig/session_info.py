@@ -57,4 +57,5 @@ def summarize_session(path: str | os.PathLike) -> dict:
             "software": meta.get("software", {}).get("version"),
             "calibration": CALIBRATION_ATTACHMENT in session.attachment_names(),
             "truth": "truth" in meta or counts.get("/truth/gs_image", 0) > 0,
+            "correction": meta.get("correction"),  # set in the output of `rig correct`
         }

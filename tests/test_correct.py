@@ -46,6 +46,9 @@ def test_outputs_and_report(scene, tiny_model_path, tmp_path):
     topics = {c.id: c.topic for c in summary.channels.values()}
     counts = {topics[k]: v for k, v in summary.statistics.channel_message_counts.items()}
     assert counts == {"/gs/image": 3 * frames} and summary.schemas[1].name == "sensor_msgs/msg/Image"
+    from rig.session_info import summarize_session
+
+    assert summarize_session(out / "corrected.mcap")["correction"]["session"] == str(session)  # says what made it
     assert (out / "correction.rrd").stat().st_size > 1000
     # rig view puts the corrected frames on the session's timelines.
     from rig.session_reader import SessionReader

@@ -75,7 +75,10 @@ def format_session(s: dict) -> str:
         rate = (s["event_rate_ev_per_s"] or 0) / 1e6
         lines.append(f"events      {s['events']} in {s['event_packets']} packets, {gw}x{gh}, {rate:.2f} Mev/s, "
                      f"{s['triggers']} trigger edges")
-    if s["drops"] is not None:
+    if s.get("correction"):
+        c = s["correction"]
+        lines.append(f"output of   rig correct: {c.get('session')} with {c.get('model')} ({c.get('calibration')})")
+    elif s["drops"] is not None:
         lines.append(f"drops       frames {s['drops']['frames']}, event packets {s['drops']['event_packets']}")
     else:
         lines.append("drops       unknown: the recording did not finish (no 'recording' record)")
