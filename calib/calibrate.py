@@ -129,8 +129,11 @@ def fold_row0_offset(sync: SyncResult, line: LineTimeResult) -> tuple[SyncResult
     """
     if sync.method == "triggers":
         return sync, line
-    return (dataclasses.replace(sync, offset_us=sync.offset_us + line.row0_offset_us, method=f"{sync.method}+led"),
-            dataclasses.replace(line, row0_offset_us=0.0))
+    # The fit says the events land phi later than the bands they made (tau = start + E/2 + phi + L * row):
+    # map them phi earlier, and the fitted points with them.
+    phi = line.row0_offset_us
+    return (dataclasses.replace(sync, offset_us=sync.offset_us - phi, method=f"{sync.method}+led"),
+            dataclasses.replace(line, row0_offset_us=0.0, times_us=[t - phi for t in line.times_us]))
 
 
 def calibrate_line_time(data: SessionData, sync: SyncResult) -> LineTimeResult:

@@ -11,7 +11,7 @@ L and the row-0 offset phi (how far the true first-row exposure start is from th
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -27,6 +27,9 @@ class LineTimeResult:
     edges_used: int
     residual_rms_rows: float
     reported_line_time_us: float | None = None
+    # The fitted points (band row, LED edge time after the frame's first mid-exposure, us), for the plot.
+    rows: list[float] = field(default_factory=list, repr=False)
+    times_us: list[float] = field(default_factory=list, repr=False)
 
     @property
     def disagreement(self) -> float | None:
@@ -36,7 +39,10 @@ class LineTimeResult:
         return self.line_time_us / self.reported_line_time_us - 1.0
 
     def to_dict(self) -> dict:
-        return {**asdict(self), "disagreement": self.disagreement}
+        out = {**asdict(self), "disagreement": self.disagreement}
+        out.pop("rows")
+        out.pop("times_us")
+        return out
 
 
 def led_edges(cd: np.ndarray, *, bin_us: int = 10, min_fraction: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
@@ -163,4 +169,5 @@ def line_time_from_led(frames: list, edge_times_rs_us: np.ndarray, edge_polarity
     residual = np.asarray(ts) - (line * np.asarray(rs) + phi)
     return LineTimeResult(line_time_us=float(line), row0_offset_us=float(phi), edges_used=len(ts),
                           residual_rms_rows=float(np.sqrt(np.mean(residual**2)) / line),
-                          reported_line_time_us=reported_line_time_us)
+                          reported_line_time_us=reported_line_time_us, rows=[float(r) for r in rs],
+                          times_us=[float(t) for t in ts])

@@ -49,12 +49,25 @@ def plot_homography(result, rs_size: tuple[int, int], path: str | os.PathLike) -
 
 
 def plot_line_time(result, path: str | os.PathLike) -> None:
+    """LED edge time against band row (the slope is the line time), and each point's residual in rows."""
     plt = _figure()
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.bar(["measured", "reported"], [result.line_time_us, result.reported_line_time_us or 0.0],
-           color=["tab:blue", "tab:gray"])
-    ax.set(ylabel="line time (us)", title=f"line time {result.line_time_us:.4f} us from {result.edges_used} LED "
-                                          f"edges, residual {result.residual_rms_rows:.3f} rows")
+    fig, (ax, res) = plt.subplots(2, 1, figsize=(7, 5), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    rows, times = np.asarray(result.rows), np.asarray(result.times_us)
+    fit = result.line_time_us * rows + result.row0_offset_us
+    ax.plot(rows, times, ".", ms=4, label="LED edge vs band row")
+    if len(rows):
+        span = np.array([rows.min(), rows.max()])
+        ax.plot(span, result.line_time_us * span + result.row0_offset_us, "k-", lw=0.8,
+                label=f"fit: {result.line_time_us:.4f} us/row")
+        if result.reported_line_time_us:
+            ax.plot(span, result.reported_line_time_us * span + result.row0_offset_us, "--", color="tab:gray",
+                    lw=0.8, label=f"reported: {result.reported_line_time_us:.4f} us/row")
+    ax.set(ylabel="time after mid-exposure of row 0 (us)",
+           title=f"line time {result.line_time_us:.4f} us from {result.edges_used} LED edges")
+    ax.legend(loc="upper left", fontsize=8)
+    res.plot(rows, (times - fit) / result.line_time_us, ".", ms=3)
+    res.axhline(0, color="k", lw=0.5)
+    res.set(xlabel="band row", ylabel="residual (rows)", title=f"RMS {result.residual_rms_rows:.3f} rows")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
