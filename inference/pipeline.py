@@ -145,37 +145,70 @@ def frame_events(frames: Iterator[RSFrame], packets, calibration: Calibration, *
 
 
 def session_clock(session: SessionReader, event_session: SessionReader, calibration: Calibration, *,
-                  max_packets: int = 4000) -> tuple[Calibration, dict]:
-    """The clock model for this session: from its own trigger edges when it has them, else the calibration's.
+                  head_frames: int = 40, max_packets: int = 4000) -> tuple[Calibration, dict]:
+    """The clock model for this session: its own trigger edges, else its content, else the calibration's.
 
     Event cameras restart their clock when they start streaming, so a calibration session's offset
-    rarely holds for a later recording; its trigger edges (ExposureActive wired to Trigger In) give
-    this session's own. Only the first `max_packets` packets are decoded for this (a few seconds).
+    rarely holds for a later recording. With trigger edges (ExposureActive wired to Trigger In) the
+    session is synced from them. Without, if the host clock both streams arrived on disagrees with
+    the calibration's clock by more than 20 ms, the session is synced from its first `head_frames`
+    frames: host clock, then frame changes against events pixel by pixel through the calibration's
+    homography (good to a few ms; see `calib.time_sync.refine_sync_per_pixel`). Only the first seconds
+    of events are decoded for this.
     """
-    from calib.time_sync import sync_from_triggers
+    from calib.time_sync import refine_sync_per_pixel, sync_from_content, sync_from_host_clock, sync_from_triggers
     from drivers.events import TRIGGER_DTYPE
     from rig.errors import CalibrationError
 
     ids, starts = session.exposure_starts()
-    triggers = []
+    head = list(itertools.islice(session.frames(), head_frames))
+    # An imported capture's "host" times are sensor times (rig import says so in its metadata): no common clock.
+    host_clock = session.metadata().get("rig", {}).get("kind") != "imported"
+    host_end = max((f.host_time_ns for f in head), default=0) + 200_000_000
+    triggers, kept, packet_host, packet_end = [], [], [], []
     for k, d in enumerate(decode_packets(event_session.packets())):
         if len(d.triggers):
             triggers.append(d.triggers)
-        if k >= max_packets or sum(int((t["p"] == 1).sum()) for t in triggers) >= 60:
+        within = 0 < d.packet.host_time_ns <= host_end
+        if within and len(d.cd) and host_clock:
+            kept.append(d.cd)
+            packet_host.append(d.packet.host_time_ns / 1e3)
+            packet_end.append(float(d.cd["t"].max()))
+        past_head = host_clock and d.packet.host_time_ns > host_end
+        if k >= max_packets or past_head or sum(int((t["p"] == 1).sum()) for t in triggers) >= 60:
             break
     triggers = np.concatenate(triggers) if triggers else np.zeros(0, TRIGGER_DTYPE)
     calibrated = {"source": "calibration", "scale": calibration.clock_scale, "offset_us": calibration.clock_offset_us}
-    if int((triggers["p"] == 1).sum()) < 3:
+
+    def off_by(scale: float, offset: float, t_event: float) -> float:
+        return round(float(calibration.event_time_to_rs_us(t_event) - (scale * t_event + offset)), 3)
+
+    if int((triggers["p"] == 1).sum()) >= 3:
+        try:
+            sync = sync_from_triggers(starts, ids, triggers)
+        except CalibrationError:
+            return calibration, {**calibrated, "note": "the session's trigger edges do not match its frames"}
+        own = {"source": "session triggers", "scale": sync.scale, "offset_us": sync.offset_us, "pairs": sync.pairs,
+               "residual_rms_us": sync.residual_rms_us,
+               "calibration_off_by_us": off_by(sync.scale, sync.offset_us, float(np.min(triggers["t"])))}
+        return dataclasses.replace(calibration, clock_scale=sync.scale, clock_offset_us=sync.offset_us), own
+    host = sync_from_host_clock(head, np.array(packet_host), np.array(packet_end))
+    if host is None or not kept:
         return calibration, calibrated
+    first = float(packet_end[0])
+    if abs(off_by(1.0, host.offset_us, first)) < 20_000:
+        return calibration, {**calibrated, "host_clock_agrees_within_us": abs(off_by(1.0, host.offset_us, first))}
+    cd = np.concatenate(kept)
+    cd = cd[np.argsort(cd["t"], kind="stable")]
     try:
-        sync = sync_from_triggers(starts, ids, triggers)
-    except CalibrationError:
-        return calibration, {**calibrated, "note": "the session's trigger edges do not match its frames"}
-    first = float(np.min(triggers["t"]))
-    shift = float(calibration.event_time_to_rs_us(first) - (sync.scale * first + sync.offset_us))
-    own = {"source": "session triggers", "scale": sync.scale, "offset_us": sync.offset_us, "pairs": sync.pairs,
-           "residual_rms_us": sync.residual_rms_us, "calibration_off_by_us": round(shift, 3)}
-    return dataclasses.replace(calibration, clock_scale=sync.scale, clock_offset_us=sync.offset_us), own
+        coarse = sync_from_content(head, cd["t"], cd["y"], event_height=calibration.event_size[1],
+                                   center_us=host.offset_us, search_us=100_000.0)
+        fine = refine_sync_per_pixel(head, cd, calibration.homography_event_to_rs, calibration.event_size, coarse)
+    except CalibrationError as error:
+        return calibration, {**calibrated, "note": f"no trigger edges, and content sync failed: {error}"}
+    own = {"source": "session content (host clock, then per-pixel)", "scale": 1.0, "offset_us": fine.offset_us,
+           "calibration_off_by_us": off_by(1.0, fine.offset_us, first)}
+    return dataclasses.replace(calibration, clock_scale=1.0, clock_offset_us=fine.offset_us), own
 
 
 def _truth_by_time(session: SessionReader) -> list[tuple[int, np.ndarray]]:
@@ -222,7 +255,8 @@ def correct_session(session_path: str | os.PathLike, calibration: Calibration | 
         with SessionReader(session_path) as trigger_session:
             calibration, clock = session_clock(session, trigger_session, calibration)
         if abs(clock.get("calibration_off_by_us", 0.0)) > 1000:
-            warnings.warn(f"{session_path}: synced from its own trigger edges; the calibration's clock is "
+            own = "trigger edges" if clock["source"] == "session triggers" else "content"
+            warnings.warn(f"{session_path}: synced from its own {own}; the calibration's clock is "
                           f"{clock['calibration_off_by_us'] / 1000:+.1f} ms off for this recording (clocks restart "
                           "between recordings)", stacklevel=2)
         line_time_us = calibration.line_time_us or first_frame.line_time_ns / 1000.0

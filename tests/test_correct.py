@@ -100,14 +100,54 @@ def test_refuses_a_calibration_without_homography(scene, tiny_model_path, tmp_pa
              "no homography", scene, tiny_model_path)
 
 
+def _imported_capture(tmp_path, rig, seconds: float) -> tuple:
+    """Events as an EVT 2.0 RAW file and frames as PNGs with a times CSV, as other programs leave them, imported."""
+    import drivers
+
+    frames = list(rig.frames(seconds))
+    cd = np.concatenate([d.cd for d in decode_packets(rig.event_packets(seconds))])
+    drivers.write_raw(tmp_path / "events.raw", cd, encoding="EVT2", width=rig.config.events.width,
+                      height=rig.config.events.height)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    rows = ["frame,exposure_start_us,exposure_us,line_time_us"]
+    for f in frames:
+        cv2.imwrite(str(folder / f"{f.frame_id:04d}.png"), f.image)
+        rows.append(f"{f.frame_id:04d}.png,{f.exposure_start_ns // 1000},{f.exposure_ns // 1000},"
+                    f"{f.line_time_ns / 1000:g}")
+    (tmp_path / "times.csv").write_text("\n".join(rows) + "\n")
+    session = tmp_path / "imported.mcap"
+    assert main(["import", "--events", str(tmp_path / "events.raw"), "--frames", str(folder), "--frame-times",
+                 str(tmp_path / "times.csv"), "--out", str(session)]) == 0
+    return session, frames
+
+
 def test_refuses_clocks_that_do_not_overlap(tiny_model_path, tmp_path):
-    # Without a trigger wire the calibration's clock is all there is: if it is wrong, nothing lines up.
-    untriggered = dataclasses.replace(RIG, sync=dataclasses.replace(RIG.sync, enabled=False))
-    simulate_session(tmp_path / "untriggered.mcap", untriggered, 0.12, truth_per_frame=0)
-    scene = (tmp_path / "untriggered.mcap", None)
+    # No trigger edges and no common host clock (an imported capture): a wrong calibration clock cannot be
+    # repaired, and nothing lines up.
+    untriggered = SimRig(dataclasses.replace(RIG, sync=dataclasses.replace(RIG.sync, enabled=False)))
+    session, _ = _imported_capture(tmp_path, untriggered, 0.12)
     with pytest.warns(UserWarning, match="no events in its readout window"):
         _refused(tmp_path, lambda c: dataclasses.replace(c, clock_offset_us=c.clock_offset_us + 60e6),
-                 SessionError, "no frame could be corrected", scene, tiny_model_path)
+                 SessionError, "no frame could be corrected", (session, None), tiny_model_path)
+
+
+def test_a_session_without_triggers_is_synced_from_its_content(tiny_model_path, tmp_path):
+    # No trigger wire and a calibration clock from another recording: the host clock, then frame changes
+    # against events pixel by pixel, give this session's offset.
+    config = dataclasses.replace(RIG, sync=dataclasses.replace(RIG.sync, enabled=False))
+    simulate_session(tmp_path / "untriggered.mcap", config, 0.8, truth_per_frame=0)
+    calibration = true_calibration(SimRig(config))
+    stale = save(dataclasses.replace(calibration, clock_offset_us=calibration.clock_offset_us + 60e6),
+                 tmp_path / "stale.json")
+    with pytest.warns(UserWarning, match="synced from its own content"):
+        report = correct_session(tmp_path / "untriggered.mcap", stale, tmp_path / "out", times=TargetTimes(count=2),
+                                 model=tiny_model_path, outputs=("png",))
+    assert report["clock"]["source"].startswith("session content") and not report["skipped_frames"]
+    t_event = float(calibration.rs_time_to_event_us(1.2e6))
+    error = abs(report["clock"]["offset_us"] + t_event - 1.2e6)
+    print(f"\nsession synced from content: offset error {error:.0f} us")
+    assert error < 5000
 
 
 def test_a_session_with_triggers_is_synced_from_its_own(scene, tiny_model_path, tmp_path):
@@ -152,24 +192,10 @@ def test_model_errors_are_typed(tmp_path):
 def test_correct_a_capture_made_by_other_programs(tmp_path):
     # Events as an EVT 2.0 RAW file and frames as PNGs with a times CSV, as Metavision and a frame grabber
     # would leave them; imported, then corrected with the bundled model: the output beats the RS frames.
-    import drivers
     from inference.evaluate import psnr
 
     rig = SimRig(RIG)
-    frames = list(rig.frames(0.12))
-    cd = np.concatenate([d.cd for d in decode_packets(rig.event_packets(0.12))])
-    drivers.write_raw(tmp_path / "events.raw", cd, encoding="EVT2", width=100, height=70)
-    folder = tmp_path / "frames"
-    folder.mkdir()
-    rows = ["frame,exposure_start_us,exposure_us,line_time_us"]
-    for f in frames:
-        cv2.imwrite(str(folder / f"{f.frame_id:04d}.png"), f.image)
-        rows.append(f"{f.frame_id:04d}.png,{f.exposure_start_ns // 1000},{f.exposure_ns // 1000},"
-                    f"{f.line_time_ns / 1000:g}")
-    (tmp_path / "times.csv").write_text("\n".join(rows) + "\n")
-    session = tmp_path / "imported.mcap"
-    assert main(["import", "--events", str(tmp_path / "events.raw"), "--frames", str(folder), "--frame-times",
-                 str(tmp_path / "times.csv"), "--out", str(session)]) == 0
+    session, frames = _imported_capture(tmp_path, rig, 0.12)
     calib = save(true_calibration(rig), tmp_path / "calib.json")
     out = tmp_path / "out"
     assert main(["correct", str(session), "--calib", str(calib), "--out", str(out), "--times", "3",
