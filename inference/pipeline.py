@@ -268,6 +268,7 @@ def correct_session(session_path: str | os.PathLike, calibration: Calibration | 
         wanted = range(total)[frames]
         selected = itertools.islice(session.frames(), wanted.start, wanted.stop, wanted.step)
         results, skipped = [], []
+        span = (np.inf, -np.inf)
         writer = CorrectionOutputs(out_dir, outputs, fps=video_fps, provenance={
             "session": str(session_path), "calibration": calibration_source, "model": unroller.source,
             "clock": clock, "times": dataclasses.asdict(times)})
@@ -279,6 +280,7 @@ def correct_session(session_path: str | os.PathLike, calibration: Calibration | 
                 targets = times.in_window(t0, end)
                 if progress:
                     progress(done + 1, len(wanted))
+                span = (min(span[0], t0), max(span[1], end))
                 if not targets:
                     continue
                 if not len(events[(events["t"] >= t0) & (events["t"] <= end)]):
@@ -314,6 +316,9 @@ def correct_session(session_path: str | os.PathLike, calibration: Calibration | 
                 writer.add(index, frame, rs, events, t0, targets, gs)
         finally:
             written = writer.close()
+    if not results and not skipped:
+        raise SessionError(f"{session_path}: no target time lies inside a selected frame's readout window (the "
+                           f"frames span {span[0]:.0f} to {span[1]:.0f} us on the RS clock)")
     if not results:
         raise SessionError(f"{session_path}: no frame could be corrected (no events in any selected frame's "
                            "window: is this the calibration for this session?)")

@@ -236,3 +236,11 @@ def test_frames_become_uint8_mono_or_rgb():
     assert rs_image_u8(frame(mosaic, "bayer_rggb8"))[4, 4].tolist() == [200, 0, 0]
     twelve = np.full((4, 4), 4095, np.uint16)
     assert rs_image_u8(frame(twelve, "mono16", 12)).tolist() == np.full((4, 4), 255).tolist()
+
+
+def test_absolute_times_outside_every_window_say_so(scene, tiny_model_path, tmp_path):
+    session, calib = scene
+    with pytest.raises(SessionError, match="no target time lies inside a selected frame's readout window"):
+        correct_session(session, calib, tmp_path / "out", times=TargetTimes.parse("5", absolute=True),
+                        model=tiny_model_path)
+    assert not (tmp_path / "out").exists()
