@@ -24,28 +24,15 @@ import numpy as np  # noqa: E402
 CASES = {"640x360": (640, 360, None), "2880x1860 tiled": (2880, 1860, 1024)}
 
 
-def _inputs(width: int, height: int):
-    from drivers.events import EVENT_DTYPE
-
-    rng = np.random.default_rng(0)
-    line_us, exposure_us = 14_400 / height, 2000.0
-    window = (height - 1) * line_us + exposure_us
-    n = width * height // 2  # half an event per pixel per window: a moving, textured scene
-    events = np.zeros(n, EVENT_DTYPE)
-    events["x"], events["y"] = rng.integers(0, width, n), rng.integers(0, height, n)
-    events["p"], events["t"] = rng.integers(0, 2, n), np.sort(rng.integers(0, int(window), n))
-    image = rng.integers(0, 256, (height, width), dtype=np.uint8)
-    return image, events, line_us, exposure_us, window
-
-
 def run_case(name: str, device: str, targets: int, repeats: int) -> dict:
+    from inference.evaluate import timing_frame
     from inference.physics import physics_unroll
-    from inference.representations import RSTiming
     from inference.unroller import Unroller
 
     width, height, tile = CASES[name]
-    image, events, line_us, exposure_us, window = _inputs(width, height)
-    times = np.linspace(0, window, targets)
+    image, events, timing = timing_frame(width, height)
+    line_us, exposure_us = timing.line_time_us, timing.exposure_us
+    times = np.linspace(0, timing.window_us, targets)
     unroller = Unroller.load(device=device)
     unroller.correct(image[:64, :64], events[(events["x"] < 64) & (events["y"] < 64)], t0_us=0, line_time_us=line_us,
                      exposure_us=exposure_us, target_times_us=times[:1])  # warm-up outside the timing
@@ -56,7 +43,7 @@ def run_case(name: str, device: str, targets: int, repeats: int) -> dict:
                          target_times_us=times, tile=tile)
         best = min(best, time.perf_counter() - start)
         start = time.perf_counter()
-        physics_unroll(image, events, RSTiming(0, line_us, exposure_us, height), times)
+        physics_unroll(image, events, timing, times)
         best_physics = min(best_physics, time.perf_counter() - start)
     import torch
 

@@ -87,8 +87,10 @@ def calibrate_sync(data: SessionData, *, channel: int | None = None,
                    homography_event_to_rs: np.ndarray | None = None) -> SyncResult:
     """From trigger edges when there are any, else from content.
 
-    Content alone gives the offset to within a frame period or so; with a homography (from this
-    rig's calibration) it is refined pixel by pixel to about a millisecond (`refine_sync_per_pixel`).
+    Without triggers: the host clock both streams arrived on (a few ms), frame change against event
+    activity per row band around it, then the light steps of a calibration session (LED bands
+    against event bursts, about a line time) or, with a homography from this rig's calibration, a
+    pixel-by-pixel refinement (`refine_sync_per_pixel`, a few ms at worst).
     """
     starts = np.array([f.exposure_start_ns for f in data.frames])
     ids = np.array([f.frame_id for f in data.frames])
@@ -109,8 +111,9 @@ def calibrate_sync(data: SessionData, *, channel: int | None = None,
         rising = np.sort(led_times[led_polarity == 1])
         period = float(np.median(np.diff(rising))) if len(rising) > 1 else 0.0
         try:
+            # Never wider than the host clock's own error: a scene's chance flashes must not pull it further.
             bands = sync_from_bands(band_times, band_polarity, led_times, led_polarity, host,
-                                    search_us=0.45 * period)
+                                    search_us=min(0.45 * period, 5000.0))
         except CalibrationError:
             bands = None
         if bands is not None and bands.pairs >= 6:

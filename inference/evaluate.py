@@ -23,10 +23,11 @@ from skimage.metrics import structural_similarity
 
 from inference.dataset import write_split
 from inference.physics import physics_unroll
+from inference.representations import RSTiming
 from inference.train import load_samples, sample_tensors
 from inference.unroller import BUNDLED_MODEL, Unroller
 
-__all__ = ["METHODS", "evaluate_samples", "psnr", "time_per_frame", "write_card"]
+__all__ = ["METHODS", "evaluate_samples", "psnr", "time_per_frame", "timing_frame", "write_card"]
 
 METHODS = ("rs", "physics", "flow", "synthesis", "full")
 HELD_OUT = {"test-clean": 60, "test-noisy": 60}
@@ -38,10 +39,9 @@ def psnr(image: np.ndarray, truth: np.ndarray) -> float:
     return float(10 * np.log10(1.0 / max(mse, 1e-12)))
 
 
-def _model_outputs(module, sample, k: int, depth: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _model_outputs(module, sample, k: int, multiple: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rs, stack, row_stack, split, tmap, integral, target, _ = sample_tensors(sample, k)
     h, w = rs.shape[2:]
-    multiple = max(1 << depth, 4)
     pad = [0, (-w) % multiple, 0, (-h) % multiple]
     rs, stack, row_stack, split, tmap, integral = (F.pad(x, pad, mode="replicate")
                                                    for x in (rs, stack, row_stack, split, tmap, integral))
@@ -58,7 +58,7 @@ def evaluate_samples(unroller: Unroller, samples) -> dict:
         physics = physics_unroll(sample.rs, sample.events, sample.timing, sample.targets_us,
                                  contrast=sample.contrast)
         for k, truth in enumerate(sample.truth):
-            full, flow, syn = _model_outputs(unroller.module, sample, k, unroller.depth)
+            full, flow, syn = _model_outputs(unroller.module, sample, k, unroller.multiple)
             for method, image in zip(METHODS, (sample.rs, physics[k], flow, syn, full), strict=True):
                 image = np.clip(image, 0, 1)
                 scores[method]["psnr"].append(psnr(image, truth))
@@ -68,24 +68,30 @@ def evaluate_samples(unroller: Unroller, samples) -> dict:
     return table
 
 
+def timing_frame(width: int, height: int, *, readout_us: float = 14_400.0, exposure_us: float = 2000.0,
+                 events_per_pixel: float = 0.5, seed: int = 0) -> tuple[np.ndarray, np.ndarray, RSTiming]:
+    """A random RS frame and events over its window, for timing (speed does not depend on content)."""
+    from drivers.events import EVENT_DTYPE
+
+    rng = np.random.default_rng(seed)
+    timing = RSTiming(0.0, readout_us / height, exposure_us, height)
+    n = int(width * height * events_per_pixel)
+    events = np.zeros(n, EVENT_DTYPE)
+    events["x"], events["y"] = rng.integers(0, width, n), rng.integers(0, height, n)
+    events["p"], events["t"] = rng.integers(0, 2, n), np.sort(rng.integers(0, int(timing.window_us), n))
+    return rng.integers(0, 256, (height, width), dtype=np.uint8), events, timing
+
+
 def time_per_frame(unroller: Unroller, *, size: tuple[int, int] = (640, 360), targets: int = 8,
                    repeats: int = 2) -> float:
     """Milliseconds per GS frame on `unroller`'s device, `targets` target times per RS frame."""
-    from drivers.events import EVENT_DTYPE
-
-    w, h = size
-    rng = np.random.default_rng(0)
-    line_us, exposure_us = 20.0, 1000.0
-    window = (h - 1) * line_us + exposure_us
-    events = np.zeros(200_000, EVENT_DTYPE)
-    events["x"], events["y"] = rng.integers(0, w, events.size), rng.integers(0, h, events.size)
-    events["p"], events["t"] = rng.integers(0, 2, events.size), np.sort(rng.integers(0, int(window), events.size))
-    image = rng.integers(0, 256, (h, w), dtype=np.uint8)
-    times = np.linspace(0, window, targets)
+    image, events, timing = timing_frame(*size)
+    times = np.linspace(0, timing.window_us, targets)
     best = float("inf")
     for _ in range(repeats):
         start = time.perf_counter()
-        unroller.correct(image, events, t0_us=0, line_time_us=line_us, exposure_us=exposure_us, target_times_us=times)
+        unroller.correct(image, events, t0_us=0, line_time_us=timing.line_time_us, exposure_us=timing.exposure_us,
+                         target_times_us=times)
         best = min(best, time.perf_counter() - start)
     return 1000 * best / targets
 

@@ -19,9 +19,8 @@ from rig import messages
 from rig.errors import RigError
 from rig.viewer import event_image
 
-__all__ = ["GS_IMAGE_TOPIC", "OUTPUT_KINDS", "CorrectionOutputs"]
+__all__ = ["OUTPUT_KINDS", "CorrectionOutputs"]
 
-GS_IMAGE_TOPIC = messages.GS_IMAGE_TOPIC
 OUTPUT_KINDS = ("png", "mp4", "mcap", "rerun")
 
 
@@ -87,7 +86,8 @@ class CorrectionOutputs:
             for t, image in zip(targets_us, gs, strict=True):
                 log_ns = int((frame.host_time_ns or frame.exposure_start_ns) + (t - t0_us) * 1000)
                 msg = messages.image_message(image, encoding, int(round(t * 1000)), "gs")
-                self._mcap.write_message(GS_IMAGE_TOPIC, self._schema, msg, log_time=log_ns, publish_time=log_ns)
+                self._mcap.write_message(messages.GS_IMAGE_TOPIC, self._schema, msg, log_time=log_ns,
+                                         publish_time=log_ns)
         if self._rerun is not None:
             import rerun as rr
 

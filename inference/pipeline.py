@@ -33,6 +33,7 @@ from drivers.interface import ReadoutDirection, RSFrame, decode_packets
 from inference.evaluate import psnr
 from inference.outputs import CorrectionOutputs
 from inference.unroller import DEFAULT_TILE, Unroller
+from rig import messages
 from rig.errors import CalibrationError, SessionError
 from rig.session_reader import SessionReader
 
@@ -149,18 +150,17 @@ def session_clock(session: SessionReader, event_session: SessionReader, calibrat
     """The clock model for this session: its own trigger edges, else its content, else the calibration's.
 
     Event cameras restart their clock when they start streaming, so a calibration session's offset
-    rarely holds for a later recording. With trigger edges (ExposureActive wired to Trigger In) the
-    session is synced from them. Without, if the host clock both streams arrived on disagrees with
-    the calibration's clock by more than 20 ms, the session is synced from its first `head_frames`
-    frames: host clock, then frame changes against events pixel by pixel through the calibration's
-    homography (good to a few ms; see `calib.time_sync.refine_sync_per_pixel`). Only the first seconds
-    of events are decoded for this.
+    rarely holds for a later recording. The session's first `head_frames` frames and the events of
+    the same seconds go through the calibration's own sync (`calib.calibrate.calibrate_sync`, with
+    the calibration's homography): trigger edges when it has them; without, only if the host clock
+    both streams arrived on disagrees with the calibration's clock by more than 20 ms (a restarted
+    clock), the content estimate (host clock, then frame changes against events pixel by pixel,
+    good to a few ms). An imported capture has no common host clock and keeps the calibration's.
     """
-    from calib.time_sync import refine_sync_per_pixel, sync_from_content, sync_from_host_clock, sync_from_triggers
+    from calib.calibrate import SessionData, calibrate_sync
+    from calib.time_sync import sync_from_host_clock
     from drivers.events import TRIGGER_DTYPE
-    from rig.errors import CalibrationError
 
-    ids, starts = session.exposure_starts()
     head = list(itertools.islice(session.frames(), head_frames))
     # An imported capture's "host" times are sensor times (rig import says so in its metadata): no common clock.
     host_clock = session.metadata().get("rig", {}).get("kind") != "imported"
@@ -169,51 +169,44 @@ def session_clock(session: SessionReader, event_session: SessionReader, calibrat
     for k, d in enumerate(decode_packets(event_session.packets())):
         if len(d.triggers):
             triggers.append(d.triggers)
-        within = 0 < d.packet.host_time_ns <= host_end
-        if within and len(d.cd) and host_clock:
+        if host_clock and 0 < d.packet.host_time_ns <= host_end and len(d.cd):
             kept.append(d.cd)
             packet_host.append(d.packet.host_time_ns / 1e3)
             packet_end.append(float(d.cd["t"].max()))
         past_head = host_clock and d.packet.host_time_ns > host_end
         if k >= max_packets or past_head or sum(int((t["p"] == 1).sum()) for t in triggers) >= 60:
             break
-    triggers = np.concatenate(triggers) if triggers else np.zeros(0, TRIGGER_DTYPE)
+    cd = np.concatenate(kept) if kept else np.zeros(0, EVENT_DTYPE)
+    data = SessionData(session.path, head, cd[np.argsort(cd["t"], kind="stable")],
+                       np.concatenate(triggers) if triggers else np.zeros(0, TRIGGER_DTYPE),
+                       tuple(calibration.event_size), np.array(packet_host), np.array(packet_end))
     calibrated = {"source": "calibration", "scale": calibration.clock_scale, "offset_us": calibration.clock_offset_us}
 
     def off_by(scale: float, offset: float, t_event: float) -> float:
         return round(float(calibration.event_time_to_rs_us(t_event) - (scale * t_event + offset)), 3)
 
-    if int((triggers["p"] == 1).sum()) >= 3:
-        try:
-            sync = sync_from_triggers(starts, ids, triggers)
-        except CalibrationError:
-            return calibration, {**calibrated, "note": "the session's trigger edges do not match its frames"}
-        own = {"source": "session triggers", "scale": sync.scale, "offset_us": sync.offset_us, "pairs": sync.pairs,
-               "residual_rms_us": sync.residual_rms_us,
-               "calibration_off_by_us": off_by(sync.scale, sync.offset_us, float(np.min(triggers["t"])))}
-        return dataclasses.replace(calibration, clock_scale=sync.scale, clock_offset_us=sync.offset_us), own
-    host = sync_from_host_clock(head, np.array(packet_host), np.array(packet_end))
-    if host is None or not kept:
-        return calibration, calibrated
-    first = float(packet_end[0])
-    if abs(off_by(1.0, host.offset_us, first)) < 20_000:
-        return calibration, {**calibrated, "host_clock_agrees_within_us": abs(off_by(1.0, host.offset_us, first))}
-    cd = np.concatenate(kept)
-    cd = cd[np.argsort(cd["t"], kind="stable")]
+    triggered = int((data.triggers["p"] == 1).sum()) >= 3
+    if not triggered:
+        host = sync_from_host_clock(head, data.packet_host_us, data.packet_end_us)
+        if host is None:
+            return calibration, calibrated
+        if abs(off_by(1.0, host.offset_us, packet_end[0])) < 20_000:
+            return calibration, {**calibrated, "host_clock_agrees_within_us": abs(off_by(1.0, host.offset_us,
+                                                                                         packet_end[0]))}
     try:
-        coarse = sync_from_content(head, cd["t"], cd["y"], event_height=calibration.event_size[1],
-                                   center_us=host.offset_us, search_us=100_000.0)
-        fine = refine_sync_per_pixel(head, cd, calibration.homography_event_to_rs, calibration.event_size, coarse)
+        sync = calibrate_sync(data, homography_event_to_rs=calibration.homography_event_to_rs)
     except CalibrationError as error:
-        return calibration, {**calibrated, "note": f"no trigger edges, and content sync failed: {error}"}
-    own = {"source": "session content (host clock, then per-pixel)", "scale": 1.0, "offset_us": fine.offset_us,
-           "calibration_off_by_us": off_by(1.0, fine.offset_us, first)}
-    return dataclasses.replace(calibration, clock_scale=1.0, clock_offset_us=fine.offset_us), own
+        return calibration, {**calibrated, "note": f"this session's own sync failed: {error}"}
+    first = float(data.triggers["t"].min()) if triggered else packet_end[0]
+    own = {"source": "session triggers" if sync.method == "triggers" else f"session content ({sync.method})",
+           "scale": sync.scale, "offset_us": sync.offset_us, "pairs": sync.pairs,
+           "residual_rms_us": sync.residual_rms_us, "calibration_off_by_us": off_by(sync.scale, sync.offset_us, first)}
+    return dataclasses.replace(calibration, clock_scale=sync.scale, clock_offset_us=sync.offset_us), own
 
 
 def _truth_by_time(session: SessionReader) -> list[tuple[int, np.ndarray]]:
     return sorted(session.truth_images(), key=lambda item: item[0]) if \
-        session.topic_counts().get("/truth/gs_image", 0) else []
+        session.topic_counts().get(messages.TRUTH_IMAGE_TOPIC, 0) else []
 
 
 def _nearest_truth(truth: list[tuple[int, np.ndarray]], t_ns: float, tolerance_ns: float) -> np.ndarray | None:
@@ -245,9 +238,9 @@ def correct_session(session_path: str | os.PathLike, calibration: Calibration | 
     started = time.perf_counter()
     with SessionReader(session_path) as session, SessionReader(session_path) as event_session:
         counts = session.topic_counts()
-        if not counts.get("/rs/image"):
+        if not counts.get(messages.IMAGE_TOPIC):
             raise SessionError(f"{session_path}: the session has no RS frames to correct")
-        if not counts.get("/events"):
+        if not counts.get(messages.EVENTS_TOPIC):
             raise SessionError(f"{session_path}: the session has no events; correction needs both cameras")
         first_frame = next(session.frames())
         first_packet = next(event_session.packets())
@@ -264,7 +257,7 @@ def correct_session(session_path: str | os.PathLike, calibration: Calibration | 
             warnings.warn(f"{calibration_source}: no measured line time; using the camera's "
                           f"{line_time_us:.3f} us (run `rig calibrate line-time`)", stacklevel=2)
         truth = _truth_by_time(session)
-        total = counts["/rs/image"]
+        total = counts[messages.IMAGE_TOPIC]
         wanted = range(total)[frames]
         selected = itertools.islice(session.frames(), wanted.start, wanted.stop, wanted.step)
         results, skipped = [], []

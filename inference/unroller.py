@@ -37,6 +37,8 @@ class Unroller:
         self.source = source
         config = dict(module.config_dict)
         self.channels, self.depth, self.bins = int(config["channels"]), int(config["depth"]), int(config["bins"])
+        # Inputs are padded to this: the U-Nets halve `depth` times, the LSTM runs at quarter resolution.
+        self.multiple = max(1 << self.depth, 4)
 
     @classmethod
     def load(cls, path: str | os.PathLike | None = None, *, device: str = "cpu") -> Unroller:
@@ -113,8 +115,7 @@ class Unroller:
         import torch
 
         h, w = planes.shape[1:]
-        multiple = max(1 << self.depth, 4)
-        ph, pw = (-h) % multiple, (-w) % multiple
+        ph, pw = (-h) % self.multiple, (-w) % self.multiple
 
         def tensor(a: np.ndarray) -> torch.Tensor:
             a = np.pad(a, ((0, 0), (0, ph), (0, pw)), mode="edge")

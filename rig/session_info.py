@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 
 from drivers.interface import decode_packets
+from rig import messages
 from rig.session_reader import SessionReader
 
 __all__ = ["CALIBRATION_ATTACHMENT", "summarize_session"]
@@ -56,6 +57,6 @@ def summarize_session(path: str | os.PathLike) -> dict:
             "devices": meta.get("devices", {}),
             "software": meta.get("software", {}).get("version"),
             "calibration": CALIBRATION_ATTACHMENT in session.attachment_names(),
-            "truth": "truth" in meta or counts.get("/truth/gs_image", 0) > 0,
+            "truth": "truth" in meta or counts.get(messages.TRUTH_IMAGE_TOPIC, 0) > 0,
             "correction": meta.get("correction"),  # set in the output of `rig correct`
         }

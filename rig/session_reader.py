@@ -118,14 +118,6 @@ class SessionReader:
                 except ValueError as error:
                     raise SessionError(f"{self.path}: bad frame at log time {key[0]}: {error}") from None
 
-    def exposure_starts(self) -> tuple[np.ndarray, np.ndarray]:
-        """(frame ids, exposure starts in ns on the RS clock) of every frame, from the small readout messages."""
-        ids, starts = [], []
-        for _, _, decoded in self._decoded([messages.READOUT_TOPIC]):
-            ids.append(int(decoded.frame_id))
-            starts.append(int(decoded.exposure_start_ns))
-        return np.array(ids, np.int64), np.array(starts, np.int64)
-
     def packets(self) -> Iterator[EventPacket]:
         """Event packets in recording order."""
         for _, message, decoded in self._decoded([messages.EVENTS_TOPIC]):

@@ -146,7 +146,7 @@ def test_a_session_without_triggers_is_synced_from_its_content(tiny_model_path, 
     assert report["clock"]["source"].startswith("session content") and not report["skipped_frames"]
     t_event = float(calibration.rs_time_to_event_us(1.2e6))
     error = abs(report["clock"]["offset_us"] + t_event - 1.2e6)
-    print(f"\nsession synced from content: offset error {error:.0f} us")
+    print(f"\nsession synced from content ({report['clock']['source']}): offset error {error:.0f} us")
     assert error < 5000
 
 
