@@ -23,9 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from drivers.events import EVENT_DTYPE  # noqa: E402
 from drivers.interface import Backend, DeviceInfo, EventPacket, RSFrame  # noqa: E402
 from drivers.replay import paced  # noqa: E402
+from drivers.session.writer import SessionWriter  # noqa: E402
 from drivers.stream_encoder import StreamEncoder  # noqa: E402
 from rig.recorder import record  # noqa: E402
-from rig.session_writer import SessionWriter  # noqa: E402
 
 WIDTH, HEIGHT, FPS = 2880, 1860, 20
 EV_W, EV_H, EV_RATE, PACKET_US = 1280, 720, 50e6, 2000

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from calib.calibration import Calibration, load, save
+from calib.errors import CalibrationError
 from calib.homography import BoardSpec, HomographyResult, blink_views, detect_board, fit_homography
 from calib.line_time import LineTimeResult, band_edges_rs_us, led_edges, line_time_from_led
 from calib.time_sync import (
@@ -26,7 +27,6 @@ from calib.time_sync import (
     sync_from_triggers,
 )
 from drivers.interface import RSFrame, decode_packets
-from rig.errors import CalibrationError
 
 __all__ = ["SessionData", "calibrate_homography", "calibrate_line_time", "calibrate_sync", "fold_row0_offset",
            "load_session_data", "split_bursts", "update_calibration"]
@@ -52,7 +52,7 @@ class SessionData:
 
 def load_session_data(path: str | os.PathLike) -> SessionData:
     """All frames and all decoded events of a (calibration-length) session."""
-    from rig.session_reader import SessionReader
+    from drivers.session.reader import SessionReader
 
     with SessionReader(path) as session:
         frames = list(session.frames())

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.errors import CalibrationError
 from drivers.events import EVENT_DTYPE
-from rig.errors import CalibrationError
 
 __all__ = ["CALIBRATION_VERSION", "Calibration", "load", "save"]
 

@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from calib.errors import CalibrationError
 from calib.line_time import led_edges
-from rig.errors import CalibrationError
 
 __all__ = ["BoardSpec", "HomographyResult", "blink_views", "detect_board", "fit_homography"]
 

@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from rig.errors import CalibrationError
+from calib.errors import CalibrationError
 
 __all__ = ["LineTimeResult", "band_edges_rs_us", "led_edges", "line_time_from_led"]
 

@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from rig.errors import CalibrationError
+from calib.errors import CalibrationError
 
 __all__ = ["SyncResult", "refine_sync_per_pixel", "sync_from_bands", "sync_from_content", "sync_from_host_clock",
            "sync_from_triggers"]

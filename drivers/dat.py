@@ -13,9 +13,9 @@ import warnings
 
 import numpy as np
 
+from drivers.errors import DecodeError, TruncatedDataWarning
 from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE, EventData
 from drivers.raw_header import split_header_lines
-from rig.errors import DecodeError, TruncatedDataWarning
 
 __all__ = ["decode_dat"]
 

@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from drivers.dat import decode_dat
+from drivers.errors import DecodeError, TruncatedDataWarning
 from drivers.events import EventData, empty_events, empty_triggers
 from drivers.raw_header import RawHeader, format_raw_header, parse_raw_header, split_header_lines
 from drivers.stream_decoder import StreamDecoder
 from drivers.stream_encoder import StreamEncoder
-from rig.errors import DecodeError, TruncatedDataWarning
 
 __all__ = ["iter_events", "read_events", "read_raw_header", "write_raw"]
 

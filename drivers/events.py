@@ -16,6 +16,7 @@ __all__ = [
     "TRIGGER_DTYPE",
     "EventData",
     "empty_events",
+    "event_image",
     "empty_triggers",
 ]
 
@@ -63,3 +64,12 @@ class EventData:
 
     def __len__(self) -> int:
         return len(self.cd)
+
+
+def event_image(cd: np.ndarray, width: int, height: int) -> np.ndarray:
+    """RGB picture of a window's events: ON red, OFF blue, on black."""
+    img = np.zeros((height, width, 3), np.uint8)
+    on = cd["p"] == 1
+    img[cd["y"][on], cd["x"][on], 0] = 255
+    img[cd["y"][~on], cd["x"][~on], 2] = 255
+    return img

@@ -18,8 +18,8 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from drivers.errors import DeviceError
 from drivers.interface import Backend, DeviceInfo, ReadoutDirection, RSFrame
-from rig.errors import DeviceError
 
 __all__ = ["GenTLFrameSource", "LucidFrameSource", "find_gentl_producers"]
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 
+from drivers.errors import DeviceError
 from drivers.interface import Backend, DeviceInfo, EventPacket
 from drivers.prophesee_usb import find_prophesee_boards
-from rig.errors import DeviceError
 
 __all__ = ["PropheseeEventSource"]
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import datetime as _dt
 from dataclasses import dataclass, field
 
-from rig.errors import DecodeError
+from drivers.errors import DecodeError
 
 __all__ = ["ENCODINGS", "RawHeader", "format_raw_header", "parse_raw_header"]
 

@@ -37,7 +37,9 @@ class _Replay(Backend):
     role = ""
 
     def __init__(self, path: str | os.PathLike, *, pace: float | None = None) -> None:
-        from rig.session_reader import SessionReader  # sessions are rig's format; imported late to keep drivers light
+        from drivers.session.reader import (
+            SessionReader,  # sessions are rig's format; imported late to keep drivers light
+        )
 
         self.path = Path(path)
         self.pace = pace

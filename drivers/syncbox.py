@@ -18,7 +18,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-from rig.errors import DeviceError
+from drivers.errors import DeviceError
 
 __all__ = ["MCP2221_PID", "MCP2221_VID", "SyncBox", "find_sync_boxes"]
 

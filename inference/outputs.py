@@ -14,10 +14,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from drivers.errors import RigError
+from drivers.events import event_image
 from drivers.interface import RSFrame
-from rig import messages
-from rig.errors import RigError
-from rig.viewer import event_image
+from drivers.session import messages
 
 __all__ = ["OUTPUT_KINDS", "CorrectionOutputs"]
 

@@ -28,14 +28,15 @@ import numpy as np
 
 from calib.calibration import Calibration
 from calib.calibration import load as load_calibration
+from calib.errors import CalibrationError
+from drivers.errors import SessionError
 from drivers.events import EVENT_DTYPE
 from drivers.interface import ReadoutDirection, RSFrame, decode_packets
+from drivers.session import messages
+from drivers.session.reader import SessionReader
 from inference.evaluate import psnr
 from inference.outputs import CorrectionOutputs
 from inference.unroller import DEFAULT_TILE, Unroller
-from rig import messages
-from rig.errors import CalibrationError, SessionError
-from rig.session_reader import SessionReader
 
 __all__ = ["TargetTimes", "correct_session", "frame_events", "rs_image_u8"]
 

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from inference.errors import ModelError
 from inference.network import MODEL_FORMAT
 from inference.physics import signed_event_sum
 from inference.representations import RSTiming, row_aligned_stack, split_stack, time_map, voxel_stack
-from rig.errors import ModelError
 
 __all__ = ["BUNDLED_MODEL", "Unroller", "tile_grid"]
 

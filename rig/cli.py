@@ -13,7 +13,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from rig.errors import RigError
+from drivers.errors import RigError
 
 __all__ = ["main"]
 

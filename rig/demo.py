@@ -65,9 +65,9 @@ def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None
     from calib import calibrate as cal
     from calib import plots
     from calib.calibration import load as load_calibration
+    from drivers.session.reader import SessionReader
     from inference.pipeline import TargetTimes, correct_session
     from inference.unroller import Unroller
-    from rig.session_reader import SessionReader
     from rig.simulate import simulate_session
 
     out = Path(out)

@@ -21,13 +21,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from drivers.errors import DecodeError, RigError, SessionError
 from drivers.event_files import iter_events, read_raw_header
 from drivers.interface import EventPacket, RSFrame
+from drivers.session import messages
+from drivers.session.writer import SessionWriter
 from drivers.stream_decoder import StreamDecoder
 from drivers.stream_encoder import StreamEncoder
-from rig import messages
-from rig.errors import DecodeError, RigError, SessionError
-from rig.session_writer import SessionWriter
 
 __all__ = ["import_session"]
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from drivers.evt3 import count_evt3_events
 from drivers.interface import EventPacket, EventSource, FrameSource, RSFrame
-from rig.session_writer import SessionWriter
+from drivers.session.writer import SessionWriter
 
 __all__ = ["RecordingResult", "StreamStats", "record"]
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 
 from drivers.interface import decode_packets
-from rig import messages
-from rig.session_reader import SessionReader
+from drivers.session import messages
+from drivers.session.reader import SessionReader
 
 __all__ = ["CALIBRATION_ATTACHMENT", "summarize_session"]
 

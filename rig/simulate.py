@@ -8,9 +8,9 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
+from drivers.session.writer import DEFAULT_CHUNK_BYTES, SessionWriter
 from drivers.sim import SimConfig, SimEventSource, SimFrameSource, SimRig
 from rig.recorder import RecordingResult, record
-from rig.session_writer import DEFAULT_CHUNK_BYTES, SessionWriter
 
 __all__ = ["device_metadata", "simulate_session"]
 

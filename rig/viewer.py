@@ -12,19 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.events import event_image
 from drivers.interface import decode_packets
-from rig.session_reader import SessionReader
+from drivers.session.reader import SessionReader
 
-__all__ = ["event_image", "session_to_rerun"]
-
-
-def event_image(cd: np.ndarray, width: int, height: int) -> np.ndarray:
-    """RGB picture of a window's events: ON red, OFF blue, on black."""
-    img = np.zeros((height, width, 3), np.uint8)
-    on = cd["p"] == 1
-    img[cd["y"][on], cd["x"][on], 0] = 255
-    img[cd["y"][~on], cd["x"][~on], 2] = 255
-    return img
+__all__ = ["session_to_rerun"]
 
 
 def _to_u8(image: np.ndarray, bit_depth: int) -> np.ndarray:

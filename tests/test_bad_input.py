@@ -11,8 +11,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import drivers
+from drivers.errors import DecodeError, TruncatedDataWarning
 from drivers.raw_header import parse_raw_header
-from rig.errors import DecodeError, TruncatedDataWarning
 
 HEADER = b"% evt 3.0\n% format EVT3;height=720;width=1280\n% end\n"
 

@@ -12,12 +12,12 @@ import pytest
 import drivers
 from calib import Calibration, load, save
 from calib import calibrate as cal
+from calib.errors import CalibrationError
 from calib.line_time import led_edges, line_time_from_led
 from calib.time_sync import refine_sync_per_pixel, sync_from_content, sync_from_triggers
 from drivers.interface import decode_packets
 from drivers.sim import ClockModel, EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig, SyncConfig
 from rig.cli import main
-from rig.errors import CalibrationError
 from rig.simulate import simulate_session
 
 
@@ -162,7 +162,7 @@ def test_calibrate_all_end_to_end(calibration_session, tmp_path, capsys):
 def test_calibrate_all_on_an_imported_session(calibration_session, tmp_path):
     """Frames as PNG + CSV and events as a RAW file, as other programs would leave them."""
     path, _ = calibration_session
-    from rig.session_reader import SessionReader
+    from drivers.session.reader import SessionReader
 
     frames_dir = tmp_path / "frames"
     frames_dir.mkdir()

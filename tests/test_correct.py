@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 
 from calib.calibration import save
+from calib.errors import CalibrationError
+from drivers.errors import SessionError
 from drivers.interface import decode_packets
 from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig
 from inference.dataset import true_calibration
+from inference.errors import ModelError
 from inference.pipeline import TargetTimes, correct_session
 from rig.cli import main
-from rig.errors import CalibrationError, ModelError, SessionError
 from rig.simulate import simulate_session
 
 RIG = SimConfig(rs=RSCameraConfig(width=96, height=64, fps=40, line_time_ns=100_000, exposure_ns=1_000_000),
@@ -51,7 +53,7 @@ def test_outputs_and_report(scene, tiny_model_path, tmp_path):
     assert summarize_session(out / "corrected.mcap")["correction"]["session"] == str(session)  # says what made it
     assert (out / "correction.rrd").stat().st_size > 1000
     # rig view puts the corrected frames on the session's timelines.
-    from rig.session_reader import SessionReader
+    from drivers.session.reader import SessionReader
     from rig.viewer import session_to_rerun
 
     with SessionReader(out / "corrected.mcap") as corrected:

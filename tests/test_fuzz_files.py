@@ -18,10 +18,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from calib.calibration import Calibration
+from drivers.errors import RigError
 from drivers.interface import decode_packets
+from drivers.session.reader import SessionReader
 from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig
-from rig.errors import RigError
-from rig.session_reader import SessionReader
 from rig.simulate import simulate_session
 
 CONFIG = SimConfig(rs=RSCameraConfig(width=64, height=48, fps=50, line_time_ns=100_000, exposure_ns=500_000),

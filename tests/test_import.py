@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 import drivers
+from drivers.errors import RigError
 from drivers.interface import decode_packets
+from drivers.session.reader import SessionReader
 from rig.cli import main
-from rig.errors import RigError
 from rig.importer import import_session
-from rig.session_reader import SessionReader
 
 
 def _session_events(path):

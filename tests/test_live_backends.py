@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 
 import drivers
+from drivers.errors import DeviceError
 from drivers.interface import decode_packets
 from drivers.lucid import GenTLFrameSource, LucidFrameSource
 from drivers.prophesee import PropheseeEventSource
 from drivers.prophesee_usb import find_prophesee_boards
+from drivers.session.reader import SessionReader
+from drivers.session.writer import SessionWriter
 from drivers.syncbox import SyncBox
-from rig.errors import DeviceError
 from rig.recorder import record
-from rig.session_reader import SessionReader
-from rig.session_writer import SessionWriter
 
 
 def _tlsimu() -> str:

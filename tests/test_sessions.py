@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from drivers.errors import SessionError
 from drivers.interface import decode_packets
 from drivers.replay import ReplayEventSource, ReplayFrameSource
+from drivers.session.reader import SessionReader
+from drivers.session.recover import recover_session
 from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig
-from rig.errors import SessionError
-from rig.recover import recover_session
 from rig.session_info import summarize_session
-from rig.session_reader import SessionReader
 from rig.simulate import simulate_session
 
 CONFIG = SimConfig(rs=RSCameraConfig(width=160, height=96, fps=50, line_time_ns=50_000, exposure_ns=500_000),
@@ -198,9 +198,9 @@ def test_sigint_ends_with_a_complete_file(tmp_path):
 
 
 def test_a_failing_camera_ends_only_its_own_stream(tmp_path):
+    from drivers.session.writer import SessionWriter
     from drivers.sim import SimEventSource, SimFrameSource
     from rig.recorder import record
-    from rig.session_writer import SessionWriter
 
     rig = SimRig(CONFIG)
 
@@ -222,8 +222,8 @@ def test_a_failing_camera_ends_only_its_own_stream(tmp_path):
 
 def test_live_camera_faster_than_the_disk_drops_are_counted(tmp_path):
     from drivers.interface import Backend, DeviceInfo
+    from drivers.session.writer import SessionWriter
     from rig.recorder import record
-    from rig.session_writer import SessionWriter
 
     rig = SimRig(dataclasses.replace(CONFIG, scene=SceneConfig(name="static")))
     frame = next(rig.frames(0.05))
@@ -290,9 +290,9 @@ def test_disk_full_mid_recording_stops_cleanly_and_recovers(tmp_path):
 
 def test_a_stalled_camera_leaves_a_recorded_gap_and_the_other_stream_goes_on(tmp_path, monkeypatch):
     import rig.recorder
+    from drivers.session.writer import SessionWriter
     from drivers.sim import SimEventSource, SimFrameSource
     from rig.recorder import record
-    from rig.session_writer import SessionWriter
 
     monkeypatch.setattr(rig.recorder, "STALL_S", 0.3)
     rig_ = SimRig(CONFIG)

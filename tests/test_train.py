@@ -72,8 +72,8 @@ def test_export_then_unroller_on_any_size(tmp_path):
 def test_unroller_refuses_bad_model_files(tmp_path):
     import pytest
 
+    from inference.errors import ModelError
     from inference.unroller import Unroller
-    from rig.errors import ModelError
 
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a model")

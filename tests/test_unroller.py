@@ -56,8 +56,8 @@ def test_colour_and_mono_inputs_keep_their_shape(tiny_model):
 def test_an_export_of_another_format_is_refused(tmp_path):
     import torch
 
+    from inference.errors import ModelError
     from inference.network import EvUnroll, EvUnrollConfig
-    from rig.errors import ModelError
 
     model = EvUnroll(EvUnrollConfig(width=4, depth=2)).eval()
     model.format_version = 1  # as a file from an older release would say

@@ -12,7 +12,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-from rig.errors import RigError
+from drivers.errors import RigError
 
 SCENE_HELP = """scenes:
   pan        textured plane: translation, rotation, zoom, hand shake (RS skew; training data)
@@ -237,8 +237,8 @@ def _sync_box(args: argparse.Namespace):
 
 
 def run_record(args: argparse.Namespace) -> int:
+    from drivers.session.writer import SessionWriter
     from rig.recorder import record
-    from rig.session_writer import SessionWriter
     from rig.simulate import device_metadata, truth_images
 
     cache: dict = {}

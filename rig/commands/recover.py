@@ -15,7 +15,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rig.recover import recover_session
+    from drivers.session.recover import recover_session
 
     report = recover_session(args.file, args.out, compression=args.compression)
     print(report.summary())

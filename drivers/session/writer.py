@@ -19,9 +19,9 @@ import zstandard
 from mcap.writer import CompressionType
 from mcap_ros2.writer import Writer as Ros2Writer
 
+from drivers.errors import SessionError
 from drivers.interface import EventPacket, RSFrame
-from rig import messages
-from rig.errors import SessionError
+from drivers.session import messages
 
 __all__ = ["COMPRESSIONS", "SOFTWARE_VERSION", "SessionWriter"]
 

@@ -17,7 +17,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from rig.errors import SessionError
+from drivers.errors import SessionError
 
 __all__ = ["RecoveryReport", "recover_session"]
 

@@ -1,8 +1,10 @@
-"""One exception hierarchy for the whole project.
+"""The root of the project's exception hierarchy and the errors of the data layer.
 
 Every error the user can cause (a bad file, a missing device, a calibration from another rig)
 is a subclass of `RigError` whose message names the thing at fault and, where we know it, the
 fix. The CLI prints `str(error)` on one line and exits non-zero; it never shows a traceback.
+Each layer adds its own subclasses beside its code: `calib.errors.CalibrationError`,
+`inference.errors.ModelError`.
 """
 
 from __future__ import annotations
@@ -10,10 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 
 __all__ = [
-    "CalibrationError",
     "DecodeError",
     "DeviceError",
-    "ModelError",
     "RigError",
     "SessionError",
     "TruncatedDataWarning",
@@ -37,16 +37,8 @@ class SessionError(RigError):
     """A recorded session cannot be read or written."""
 
 
-class CalibrationError(RigError):
-    """A calibration is missing, invalid or does not fit the data."""
-
-
 class DeviceError(RigError):
     """A camera or sync box is absent, busy, or its SDK is not installed."""
-
-
-class ModelError(RigError):
-    """The correction model cannot be loaded or does not fit the input."""
 
 
 class TruncatedDataWarning(UserWarning):

@@ -15,9 +15,9 @@ import numpy as np
 from mcap.reader import SeekingReader
 from mcap_ros2.decoder import DecoderFactory
 
+from drivers.errors import SessionError
 from drivers.interface import EventPacket, RSFrame
-from rig import messages
-from rig.errors import SessionError
+from drivers.session import messages
 
 __all__ = ["SessionReader"]
 
