@@ -14,10 +14,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from drivers.errors import RigError
 from drivers.events import event_image
 from drivers.interface import RSFrame
 from drivers.session import messages
+from inference.video import VideoWriter
 
 __all__ = ["OUTPUT_KINDS", "CorrectionOutputs"]
 
@@ -47,10 +47,7 @@ class CorrectionOutputs:
             self.paths["png"].mkdir(exist_ok=True)
         if "mp4" in self.kinds:
             path = self.out_dir / "gs.mp4"
-            self._video = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (shape[1], shape[0]),
-                                          len(shape) == 3)
-            if not self._video.isOpened():
-                raise RigError(f"{path}: OpenCV cannot write MP4 here (no mp4v encoder); use --outputs without mp4")
+            self._video = VideoWriter(path, fps=self.fps)  # H.264: browsers and players play it
             self.paths["mp4"] = path
         if "mcap" in self.kinds:
             from mcap.writer import CompressionType
@@ -80,7 +77,7 @@ class CorrectionOutputs:
                 cv2.imwrite(str(self.paths["png"] / f"frame{index:06d}_gs{k:02d}.png"), _bgr(image))
         if self._video is not None:
             for image in gs:
-                self._video.write(_bgr(image))
+                self._video.write(image)
         if self._mcap is not None:
             encoding = "mono8" if gs[0].ndim == 2 else "rgb8"
             for t, image in zip(targets_us, gs, strict=True):
@@ -102,7 +99,7 @@ class CorrectionOutputs:
 
     def close(self) -> dict[str, Path]:
         if self._video is not None:
-            self._video.release()
+            self._video.close()
         if self._mcap is not None:
             self._mcap.finish()
             self._mcap_file.close()
