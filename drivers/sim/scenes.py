@@ -6,6 +6,7 @@
 | translate | a textured plane, pure horizontal translation | the analytic skew check |
 | objects | a slow pan behind independently moving foreground objects | intra-frame occlusion |
 | blade | a fast rotating fan in front of a still background | strong non-rigid RS distortion |
+| city | a fast pan along a colour street of buildings, a spinning fan in front | showing RS bend (`rig demo`) |
 | static | nothing | zero-event check |
 | charuco | a blinking ChArUco board on a monitor, in several poses | homography calibration |
 | led | a vertical stripe of wall lit by a blinking LED | line-time calibration |
@@ -23,7 +24,7 @@ from drivers.sim.textures import TEXTURES, charuco_board_image, load_texture
 
 __all__ = ["SCENES", "make_scene"]
 
-SCENES = ("pan", "translate", "objects", "blade", "static", "charuco", "led", "calibration")
+SCENES = ("pan", "translate", "objects", "blade", "city", "static", "charuco", "led", "calibration")
 _OPTICAL_BLUR_SIGMA = 0.8  # px: real lenses never deliver texel-sharp edges
 
 
@@ -98,6 +99,9 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
         layers = (plane(), BladeLayer(center=center, radius=radius, rev_per_s=speed / (2 * np.pi * radius),
                                       blades=3))
         params["rev_per_s"] = speed / (2 * np.pi * radius)
+    elif name == "city":
+        layers = _city_layers(size, seed, color, speed)
+        params.update(texture="facade", rev_per_s=layers[1].rev_per_s)
     elif name == "charuco":
         layers, poses = _charuco_layers(size, rng, board, Blink(hz=blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE))
         params.update(blink_hz=blink_hz, board=board or {}, poses=poses, hold_s=1.0)
@@ -112,6 +116,23 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
         params.update(blink_hz=blink_hz, board=board or {}, poses=poses, hold_s=1.0, led_hz=led_hz,
                       led_from_s=CALIBRATION_BOARD_S)
     return Scene(size=size, layers=layers, name=name, params=params)
+
+
+def _city_layers(size, seed, color, speed) -> tuple[TextureLayer, BladeLayer]:
+    """The facade texture panned right to left at `speed` px/s, and a fan whose tips move 1.5x as fast.
+
+    The street is long enough for 2 s of pan at 1500 px/s before its mirrored continuation shows.
+    """
+    w, h = size
+    street = cv2.GaussianBlur(load_texture("facade", size=(h + 16, 6 * w), color=color, seed=seed), (0, 0),
+                              _OPTICAL_BLUR_SIGMA)
+    start = ((street.shape[1] - 1) / 2 - 0.02 * w, (h - 1) / 2)  # the street's left end at the left edge
+    pan = TextureLayer(street, SmoothMotion(base=placement(street.shape, size, center=start), center=start,
+                                            velocity=(-speed, 0.0)))
+    radius = 0.3 * h
+    fan = BladeLayer(center=(0.7 * w, 0.6 * h), radius=radius, rev_per_s=1.5 * speed / (2 * np.pi * radius),
+                     blades=3)
+    return pan, fan
 
 
 _MONITOR_BLACK, _MONITOR_WHITE = 0.05, 0.9

@@ -11,7 +11,7 @@ from importlib import resources
 import cv2
 import numpy as np
 
-__all__ = ["PHOTOS", "TEXTURES", "charuco_board_image", "dead_leaves", "load_texture"]
+__all__ = ["PHOTOS", "TEXTURES", "charuco_board_image", "dead_leaves", "facade", "load_texture"]
 
 # Photographs bundled in the scikit-image wheel (no network needed).
 PHOTOS = {
@@ -20,7 +20,7 @@ PHOTOS = {
     "hubble": "hubble_deep_field.jpg", "moon": "moon.png", "page": "page.png", "retina": "retina.jpg",
     "rocket": "rocket.jpg", "text": "text.png", "motorcycle": "motorcycle_left.png",
 }
-TEXTURES = (*PHOTOS, "dead_leaves", "checker")
+TEXTURES = (*PHOTOS, "dead_leaves", "checker", "facade")
 
 
 def _srgb_to_linear(img: np.ndarray) -> np.ndarray:
@@ -56,6 +56,47 @@ def _checker(size: tuple[int, int], square: int = 32) -> np.ndarray:
     return np.where((xx // square + yy // square) % 2 == 0, 0.85, 0.1).astype(np.float32)
 
 
+def facade(size: tuple[int, int], *, seed: int = 0) -> np.ndarray:
+    """A colour street of buildings under a sky: walls, window grids, pillars and lamp posts.
+
+    Made for showing rolling shutter: its many long verticals lean visibly under a horizontal pan.
+
+    Args:
+        size: (height, width) in pixels.
+    """
+    h, w = size
+    rng = np.random.default_rng(seed)
+    yy = np.linspace(0.0, 1.0, h, dtype=np.float32)[:, None, None]
+    img = np.broadcast_to((1 - yy) * np.float32([0.35, 0.55, 0.95]) + yy * np.float32([0.75, 0.85, 1.0]),
+                          (h, w, 3)).copy()  # sky: deeper blue overhead
+    walls = ([0.55, 0.18, 0.12], [0.85, 0.72, 0.50], [0.45, 0.47, 0.50], [0.20, 0.45, 0.42], [0.80, 0.55, 0.25],
+             [0.90, 0.88, 0.82])
+    street = int(0.9 * h)
+    x = 0
+    while x < w:
+        bw = int(rng.uniform(0.12, 0.3) * h * 2)
+        top = int(rng.uniform(0.08, 0.35) * h)
+        wall = np.float32(walls[rng.integers(len(walls))]) * np.float32(rng.uniform(0.8, 1.1))
+        cv2.rectangle(img, (x, top), (x + bw - 1, street), wall.tolist(), -1)
+        cv2.rectangle(img, (x, top), (x + 5, street), (wall * 0.55).tolist(), -1)  # a shaded corner pillar
+        cv2.rectangle(img, (x, top), (x + bw - 1, top + 6), (wall * 0.7).tolist(), -1)  # cornice
+        pitch_x, pitch_y = int(rng.uniform(0.09, 0.14) * h), int(rng.uniform(0.1, 0.14) * h)
+        glass = np.float32([0.10, 0.16, 0.28]) * np.float32(rng.uniform(0.7, 1.3))
+        for wy in range(top + pitch_y // 2 + 6, street - pitch_y, pitch_y):
+            for wx in range(x + pitch_x // 2 + 6, x + bw - pitch_x // 2, pitch_x):
+                lit = rng.random() < 0.15  # a few lit windows
+                colour = [0.95, 0.85, 0.45] if lit else glass.tolist()
+                cv2.rectangle(img, (wx, wy), (wx + pitch_x // 2, wy + int(pitch_y * 0.6)), colour, -1)
+                cv2.rectangle(img, (wx, wy), (wx + pitch_x // 2, wy + int(pitch_y * 0.6)), (wall * 0.4).tolist(), 1)
+        x += bw
+    img[street:] = np.float32([0.18, 0.18, 0.2])
+    img[street:street + 3] = np.float32([0.8, 0.8, 0.75])  # kerb line
+    for px in range(int(rng.uniform(0, 0.4) * h), w, int(0.9 * h)):  # lamp posts in front of the walls
+        cv2.rectangle(img, (px, int(0.3 * h)), (px + 3, street + 2), (0.05, 0.06, 0.05), -1)
+        cv2.rectangle(img, (px - 10, int(0.3 * h) - 4), (px + 13, int(0.3 * h)), (0.05, 0.06, 0.05), -1)
+    return np.clip(img, 0.0, 1.0)
+
+
 def load_texture(name: str, *, size: tuple[int, int] | None = None, color: bool = False, seed: int = 0) -> np.ndarray:
     """A texture by name (see `TEXTURES`), optionally resized to `size` = (height, width).
 
@@ -64,6 +105,9 @@ def load_texture(name: str, *, size: tuple[int, int] | None = None, color: bool 
     """
     if name == "dead_leaves":
         img = dead_leaves(size or (1024, 1024), seed=seed, color=color)
+    elif name == "facade":
+        img = facade(size or (720, 2880), seed=seed)
+        img = img if color else img @ np.float32([0.2126, 0.7152, 0.0722])
     elif name == "checker":
         img = _checker(size or (1024, 1024))
         img = np.dstack([img] * 3) if color else img
