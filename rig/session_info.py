@@ -34,6 +34,8 @@ def summarize_session(path: str | os.PathLike) -> dict:
             frame_size = [frame.width, frame.height, frame.pixel_format]
             break
         recording = meta.get("recording", {})
+        recovered = recording.get("recovered") or {}  # written by `rig recover`: what it could not read
+        finished = "frames" in recording or "events" in recording  # the recorder's own record
         duration = (end - start) / 1e9 if end > start else 0.0
         n_frames = counts.get("/rs/image", 0)
         return {
@@ -50,10 +52,12 @@ def summarize_session(path: str | os.PathLike) -> dict:
             "event_time_us": t_range,
             "triggers": triggers,
             "drops": {"frames": recording.get("frames", {}).get("dropped"),
-                      "event_packets": recording.get("events", {}).get("dropped")} if recording else None,
+                      "event_packets": recording.get("events", {}).get("dropped")} if finished else None,
             "gaps": {name: recording.get(name, {}).get("gaps", []) for name in ("frames", "events")}
-            if recording else None,
-            "complete": bool(recording),
+            if finished else None,
+            # Complete: the recording finished, and no `rig recover` since found anything damaged.
+            "complete": finished and recovered.get("complete", True),
+            "recovered": recovered or None,
             "devices": meta.get("devices", {}),
             "software": meta.get("software", {}).get("version"),
             "calibration": CALIBRATION_ATTACHMENT in session.attachment_names(),

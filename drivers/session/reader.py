@@ -1,13 +1,16 @@
 """Read a session back: its summary, metadata, frames, event packets and (simulated) ground truth.
 
 A file without a summary (a recording cut short) is refused with a message that names
-`rig recover`; anything that is not an MCAP session says so in one line.
+`rig recover`; anything that is not an MCAP session says so in one line. Damage is never read
+as data: the summary must match its CRC when the file is opened and each chunk its CRC when read,
+and a failure names the damaged byte range (found by reading the file as `rig recover` does).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -18,6 +21,7 @@ from mcap_ros2.decoder import DecoderFactory
 from drivers.errors import SessionError
 from drivers.interface import EventPacket, RSFrame
 from drivers.session import messages
+from drivers.session.recover import survey_session
 
 __all__ = ["SessionReader"]
 
@@ -34,16 +38,23 @@ class SessionReader:
         except OSError as error:
             raise SessionError(f"{self.path}: cannot open: {error.strerror}") from None
         if self._file.read(8) != _MAGIC:
+            size = self._file.seek(0, os.SEEK_END)
+            self._file.seek(max(0, size - 8))
+            ends_as_mcap = size >= 16 and self._file.read(8) == _MAGIC
             self._file.close()
+            if ends_as_mcap:
+                raise SessionError(f"{self.path}: session start is damaged (wrong magic bytes); "
+                                   f"`rig recover {self.path} --out fixed.mcap` keeps every intact chunk")
             raise SessionError(f"{self.path}: not an MCAP file (wrong magic bytes)")
         self._file.seek(0)
-        self._reader = SeekingReader(self._file, decoder_factories=[DecoderFactory()])
+        self._reader = SeekingReader(self._file, validate_crcs=True, decoder_factories=[DecoderFactory()])
         try:
             self.summary = self._reader.get_summary()
+            if self.summary is not None and not self._summary_crc_matches():
+                raise ValueError("the summary fails its CRC")
         except Exception as error:  # noqa: BLE001 - a damaged file makes mcap raise almost anything
             self._file.close()
-            raise SessionError(f"{self.path}: session is truncated or corrupt ({type(error).__name__}); "
-                               f"`rig recover {self.path} --out fixed.mcap` salvages its complete chunks") from None
+            raise _corrupt(self.path, "index", error) from None
         if self.summary is None:
             self._file.close()
             raise SessionError(f"{self.path}: session has no summary (recording cut short?); "
@@ -52,6 +63,18 @@ class SessionReader:
 
     def close(self) -> None:
         self._file.close()
+
+    def _summary_crc_matches(self) -> bool:
+        """The footer's CRC over the summary section (0: the writer left it out, nothing to check)."""
+        self._file.seek(-(8 + 29), os.SEEK_END)
+        footer = self._file.read(29)
+        start, crc = int.from_bytes(footer[9:17], "little"), int.from_bytes(footer[25:29], "little")
+        if crc == 0:
+            return True
+        self._file.seek(start)
+        end = self._file.seek(0, os.SEEK_END) - 8 - 4
+        self._file.seek(start)
+        return zlib.crc32(self._file.read(end - start)) == crc
 
     def __enter__(self) -> SessionReader:
         return self
@@ -147,13 +170,26 @@ class SessionReader:
 
 
 def _corrupt(path: Path, part: str, error: Exception) -> SessionError:
-    """A damaged file makes the mcap library raise almost anything (struct, Unicode, zstd, key errors):
-    whatever it is, the user gets one line naming the file; our own errors pass through unchanged."""
+    """A damaged file makes the mcap library raise almost anything (struct, Unicode, zstd, CRC, key errors):
+    whatever it is, the user gets one line naming the file, the damaged byte range and `rig recover`;
+    our own errors pass through unchanged."""
     if isinstance(error, SessionError):
         return error
-    detail = str(error).splitlines()[0][:120] if str(error) else ""
-    return SessionError(f"{path}: session {part} is corrupt ({type(error).__name__}{': ' + detail if detail else ''}); "
-                        f"`rig recover {path} --out fixed.mcap` salvages its complete chunks")
+    detail = str(error).splitlines()[0][:80] if str(error) else ""
+    cause = f"{type(error).__name__}{': ' + detail if detail else ''}"
+    try:
+        survey = survey_session(path)
+    except SessionError as unreadable:
+        return unreadable
+    except Exception:  # noqa: BLE001 - the survey is a courtesy: the original failure is still reported
+        survey = None
+    if survey is not None and survey.damage:
+        more = f" and {len(survey.damage) - 1} more ranges" if len(survey.damage) > 1 else ""
+        where = f"damaged at {survey.describe_range(survey.damage[0])}{more}"
+    else:
+        where = f"corrupt ({cause})"
+    return SessionError(f"{path}: session {part} is {where}; "
+                        f"`rig recover {path} --out fixed.mcap` keeps every intact chunk")
 
 
 def _json_or_text(value: str):

@@ -82,6 +82,8 @@ def format_session(s: dict) -> str:
         lines.append(f"drops       frames {s['drops']['frames']}, event packets {s['drops']['event_packets']}")
     else:
         lines.append("drops       unknown: the recording did not finish (no 'recording' record)")
+    if s.get("recovered"):
+        lines += _recovered_lines(s["recovered"])
     for name, gaps in (s["gaps"] or {}).items():
         for gap in gaps:
             lines.append(f"gap         {name}: {gap['seconds']:.1f} s")
@@ -90,3 +92,25 @@ def format_session(s: dict) -> str:
     lines.append(f"calibration {'present' if s['calibration'] else 'none'}")
     lines.append(f"truth       {'present (simulated session)' if s['truth'] else 'none'}")
     return "\n".join(lines)
+
+
+def _recovered_lines(r: dict) -> list[str]:
+    """What `rig recover` could not read, as it wrote it into the session's `recording` record."""
+    if r.get("complete"):
+        return [f"recovered   from {r.get('source')}: nothing lost"]
+    lost = r.get("lost")
+    lost_text = ", ".join(f"{topic} {n}" for topic, n in sorted(lost.items())) if lost else "unknown"
+    damage = r.get("damage") or []
+    lines = [f"INCOMPLETE  recovered from {r.get('source')}: {len(damage)} damaged ranges, "
+             f"{r.get('chunks_skipped', 0)} chunks skipped ({r.get('bytes_lost', 0)} bytes); lost {lost_text}"]
+    start = r.get("start_ns")
+    for d in damage:
+        where = f"bytes {d['bytes'][0]}..{d['bytes'][1]}"
+        if d.get("time_ns") and start is not None:
+            t0, t1 = ((t - start) / 1e9 for t in d["time_ns"])
+            where += f", {t0:.3f}..{t1:.3f} s" if d.get("chunks") else f", after {t0:.3f} s"
+        held = ", ".join(f"{topic} {n}" for topic, n in sorted((d.get("lost") or {}).items()))
+        lines.append(f"  damaged   {where}: {d.get('reason')}{'; held ' + held if held else ''}")
+    for record in r.get("lost_records") or []:
+        lines.append(f"  lost      {record}")
+    return lines
