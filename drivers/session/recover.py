@@ -265,9 +265,8 @@ class _Salvage:
         start = footer.summary_start
         if not 8 <= start <= at:
             return
-        crc = zlib.crc32(self.buf[start:at + _FOOTER_BYTES - 4])
-        if footer.summary_crc == 0 or crc != footer.summary_crc:
-            return  # no CRC to trust it by, or damaged: find everything by scanning instead
+        if footer.summary_crc and zlib.crc32(self.buf[start:at + _FOOTER_BYTES - 4]) != footer.summary_crc:
+            return  # damaged: find everything by scanning instead
         records, pos = [], start
         try:
             while pos < at:
@@ -275,6 +274,11 @@ class _Salvage:
                 records.append(record)
                 pos += 9 + length
         except _Bad:
+            return
+        if not footer.summary_crc and not all(  # no CRC (some writers): trust it only if its chunks are there
+                self.buf[ci.chunk_start_offset:ci.chunk_start_offset + 9]
+                == bytes([Opcode.CHUNK]) + (ci.chunk_length - 9).to_bytes(8, "little")
+                for ci in records if isinstance(ci, ChunkIndex)):
             return
         for record in records:
             if isinstance(record, Schema):
