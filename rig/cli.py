@@ -43,13 +43,14 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    from rig.commands import calibrate, correct, devices, import_capture, info, record, recover, view
+    from rig.commands import calibrate, correct, devices, export, import_capture, info, record, recover, view
 
     info.add_parser(sub)
     devices.add_parser(sub)
     calibrate.add_parser(sub)
     correct.add_parser(sub)
     import_capture.add_parser(sub)
+    export.add_parser(sub)
     record.add_parsers(sub)
     recover.add_parser(sub)
     view.add_parser(sub)

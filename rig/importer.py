@@ -1,20 +1,21 @@
 """Build a session from captures made with other tools (Metavision, ROS 2, a frame grabber).
 
 Events come from a Prophesee RAW file (EVT 3.0 words are kept as they are; EVT 2.0 / 2.1 are
-decoded and re-encoded to EVT 3.0), a DAT file (re-encoded), or a ROS 2 bag (sqlite3 `.db3`, or
-the bag's directory) of `event_camera_msgs/msg/EventPacket` messages in `evt3`. Frames are
-image files in a directory, timed by a CSV with a header row and the columns `frame` (file name),
-`exposure_start_us` (start of exposure of row 0, RS clock), `exposure_us` and `line_time_us`.
+decoded and re-encoded to EVT 3.0), a DAT file (re-encoded), or a ROS 2 bag. Frames are image
+files in a directory, timed by a CSV with a header row and the columns `frame` (file name),
+`exposure_start_us` (start of exposure of row 0, RS clock), `exposure_us` and `line_time_us`,
+or a ROS 2 bag's image topic (`rig.import_bag`: what the drivers' messages mean, and how they are
+timed; `rig.bag_reader`: both storages, split bags, bags without metadata).
 
 Imported files carry no host clock: log times are the sensors' own times (frames: RS clock,
-events: event clock), which the `rig` metadata record says.
-"""
+events: event clock), which the `rig` metadata record says. Bags have one: the recorder's."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import dataclasses
 import os
-import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -24,12 +25,13 @@ import numpy as np
 from drivers.errors import DecodeError, RigError, SessionError
 from drivers.event_files import iter_events, read_raw_header
 from drivers.interface import EventPacket, RSFrame
-from drivers.session import messages
 from drivers.session.writer import SessionWriter
 from drivers.stream_decoder import StreamDecoder
 from drivers.stream_encoder import StreamEncoder
+from rig.bag_reader import STORAGE_SUFFIXES, Bag
+from rig.import_bag import EVENT_TYPES, IMAGE_TYPES, READOUT_TYPE, FrameTiming, bag_frames, bag_packets
 
-__all__ = ["import_session"]
+__all__ = ["frame_timing", "import_session"]
 
 _PACKET_BYTES = 1 << 16
 _CSV_COLUMNS = ("frame", "exposure_start_us", "exposure_us", "line_time_us")
@@ -110,7 +112,8 @@ def _raw_or_dat_packets(path: Path) -> Iterator[EventPacket]:
                     data = tail + chunk
                     usable = len(data) - len(data) % 2
                     data, tail = data[:usable], data[usable:]
-                    yield EventPacket(data=data, seq=seq, width=header.width, height=header.height)
+                    yield EventPacket(data=data, seq=seq, width=header.width, height=header.height,
+                                      encoding="evt3")
                     seq += 1
             return
     encoder = None
@@ -120,92 +123,140 @@ def _raw_or_dat_packets(path: Path) -> Iterator[EventPacket]:
             data = encoder.encode(chunk.cd, chunk.triggers)
         except ValueError as error:
             raise CaptureImportError(f"{path}: cannot re-encode as EVT 3.0: {error}") from None
-        yield EventPacket(data=data, seq=seq, width=chunk.width, height=chunk.height)
-
-
-def _bag_packets(path: Path) -> Iterator[EventPacket]:
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    db = path if path.is_file() else next(iter(sorted(path.glob("*.db3"))), None)
-    if db is None:
-        raise CaptureImportError(f"{path}: no .db3 file in this bag directory")
-    store = get_typestore(Stores.ROS2_HUMBLE)
-    text = messages.MSGDEFS[messages.EVENTS_TYPE].split("=" * 80)[0]
-    store.register(get_types_from_msg(text, messages.EVENTS_TYPE))
-    try:
-        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
-        topics = con.execute("select id, name from topics where type = ?", (messages.EVENTS_TYPE,)).fetchall()
-    except sqlite3.Error as error:
-        raise CaptureImportError(f"{db}: not a readable ROS 2 bag: {error}") from None
-    if not topics:
-        raise CaptureImportError(f"{db}: no {messages.EVENTS_TYPE} topic in this bag")
-    topic_id = topics[0][0]
-    try:
-        rows = con.execute("select timestamp, data from messages where topic_id = ? order by timestamp, id",
-                           (topic_id,))
-        for seq, (stamp_ns, data) in enumerate(rows):
-            try:
-                msg = store.deserialize_cdr(data, messages.EVENTS_TYPE)
-            except Exception as error:  # noqa: BLE001 - any undecodable message is the file's fault
-                raise CaptureImportError(f"{db}: message {seq} is not a valid EventPacket ({error})") from None
-            if msg.encoding != "evt3":
-                raise CaptureImportError(f"{db}: packets are encoded {msg.encoding!r}; only evt3 can be imported")
-            yield EventPacket(data=bytes(msg.events), seq=int(msg.seq), width=int(msg.width),
-                              height=int(msg.height), host_time_ns=int(stamp_ns))
-    except sqlite3.Error as error:
-        raise CaptureImportError(f"{db}: cannot read messages: {error}") from None
-    finally:
-        con.close()
+        yield EventPacket(data=data, seq=seq, width=chunk.width, height=chunk.height,
+                          encoding="evt3")
 
 
 def _event_packets(path: Path) -> Iterator[EventPacket]:
     if not path.exists():
         raise CaptureImportError(f"{path}: no such file")
-    if path.is_dir() or path.suffix.lower() == ".db3":
-        yield from _bag_packets(path)
+    if path.is_dir() or path.suffix.lower() in STORAGE_SUFFIXES:
+        with Bag(path) as bag:
+            topic = bag.find_topic(EVENT_TYPES, None, "event", "--bag BAG --events-topic T")
+            if topic is None:
+                raise CaptureImportError(f"{path}: no {EVENT_TYPES[0]} topic in this bag "
+                                         f"(topics: {_topic_list(bag)})")
+            yield from bag_packets(bag, topic)
     else:
         yield from _raw_or_dat_packets(path)
 
 
+def _topic_list(bag: Bag) -> str:
+    return ", ".join(f"{t.name} ({t.msgtype})" for t in bag.topics().values()) or "none"
+
+
+def frame_timing(*, exposure_us: float | None = None, line_time_us: float | None = None,
+                 frame_times: str | os.PathLike | None = None, stamp: str = "start",
+                 bit_depth: int | None = None, config: dict | None = None) -> FrameTiming:
+    """How bag frames are timed: a CSV (per frame), else the flags, else rig.toml's camera table."""
+    if frame_times is not None:
+        rows = {}
+        for line, row in enumerate(_read_times(Path(frame_times)), start=2):
+            try:
+                rows[int(row["frame"])] = row
+            except ValueError:
+                raise CaptureImportError(f"{frame_times}:{line}: for a bag, frame is the image's index on its "
+                                         f"topic (0, 1, ...), not {row['frame']!r}") from None
+        return FrameTiming(rows=rows, stamp=stamp, bit_depth=bit_depth, source=str(frame_times))
+    table = {}
+    for name in ("lucid", "genicam"):
+        table = {**(config or {}).get(name, {}), **table}
+    exposure = exposure_us if exposure_us is not None else table.get("exposure_us")
+    line = line_time_us if line_time_us is not None else table.get("line_time_us")
+    for key, value in (("exposure_us", exposure), ("line_time_us", line)):
+        if value is not None and (not isinstance(value, int | float) or value <= 0):
+            raise CaptureImportError(f"{key} must be a positive number of microseconds, not {value!r}")
+    return FrameTiming(exposure_us=exposure, line_time_us=line, stamp=stamp, bit_depth=bit_depth)
+
+
 def import_session(out: str | os.PathLike, *, events: str | os.PathLike | None = None,
                    frames: str | os.PathLike | None = None, frame_times: str | os.PathLike | None = None,
+                   bag: str | os.PathLike | None = None, rs_topic: str | None = None,
+                   events_topic: str | None = None, timing: FrameTiming | None = None,
                    compression: str = "zstd") -> dict:
-    """Write a session from an event recording and/or a directory of timed frames. Returns counts."""
+    """Write a session from an event recording, a directory of timed frames and/or a ROS 2 bag.
+
+    `timing` times a bag's frames (`frame_timing`); with a bag, `frame_times` is left to it.
+    Nothing is left at `out` when anything fails. Returns counts.
+    """
+    if bag is not None and events is not None:
+        raise CaptureImportError("give the events either in --bag or with --events, not both")
     if frames is not None and frame_times is None:
         raise CaptureImportError("--frames needs --frame-times TIMES.csv")
-    if events is None and frames is None:
-        raise CaptureImportError("nothing to import: give --events and/or --frames with --frame-times")
+    if events is None and frames is None and bag is None:
+        raise CaptureImportError("nothing to import: give --bag, or --events and/or --frames with --frame-times")
     out = Path(out)
-    # Validate the frame list before writing anything.
-    if frame_times is not None:
+    # Validate what can be validated before writing anything.
+    if frames is not None:
         _read_times(Path(frame_times))
-    writer = SessionWriter(out, compression=compression)
+    with contextlib.ExitStack() as stack:
+        frame_source: Iterator[RSFrame] | None = None
+        packet_source: Iterator[EventPacket] | None = None
+        clocks = "imported: log times are sensor times, not a host clock"
+        if frames is not None:
+            frame_source = _frames(Path(frames), Path(frame_times))
+        if events is not None:
+            packet_source = _event_packets(Path(events))
+        if bag is not None:
+            opened = stack.enter_context(Bag(bag))
+            image_topic = opened.find_topic(IMAGE_TYPES, rs_topic, "image", "--rs-topic")
+            event_topic = opened.find_topic(EVENT_TYPES, events_topic, "event", "--events-topic")
+            if image_topic is None and event_topic is None:
+                raise CaptureImportError(f"{bag}: no image ({', '.join(IMAGE_TYPES)}) or event ({EVENT_TYPES[0]}) "
+                                         f"topic in this bag (topics: {_topic_list(opened)})")
+            if image_topic is not None:
+                if frames is not None:
+                    raise CaptureImportError(f"{bag} has frames on {image_topic}: leave out --frames, or choose "
+                                             "another bag")
+                timing = timing or FrameTiming()
+                readout = opened.find_topic((READOUT_TYPE,), None, "readout", "")
+                if readout is not None and timing.rows is None and timing.exposure_us is None:
+                    timing = dataclasses.replace(timing, readout_topic=readout, source=f"{readout} (rig export)")
+                timing.check(Path(bag))
+                frame_source = bag_frames(opened, image_topic, timing)
+            if event_topic is not None:
+                packet_source = bag_packets(opened, event_topic)
+            clocks = ("ROS 2 bag: host times are the bag's receive times; frame times from "
+                      f"{timing.source or 'header stamps (' + timing.stamp + ' of exposure)'}; event times "
+                      "the sensor's clock" if image_topic else
+                      "ROS 2 bag: host times are the bag's receive times; event times the sensor's clock")
+        return _write(out, frame_source, packet_source, compression, {
+            "kind": "imported", "events_from": str(events or bag or ""), "frames_from": str(frames or bag or ""),
+            "clocks": clocks})
+
+
+def _write(out: Path, frames: Iterator[RSFrame] | None, packets: Iterator[EventPacket] | None,
+           compression: str, rig_record: dict) -> dict:
+    # Written beside the target and renamed at the end, so a failure leaves no file and an existing one intact.
+    partial = out.with_name(out.name + ".partial")
+    writer = SessionWriter(partial, compression=compression)
     counts = {"frames": 0, "event_packets": 0, "events": 0}
     try:
-        writer.add_metadata("rig", {"kind": "imported", "events_from": str(events or ""),
-                                    "frames_from": str(frames or ""),
-                                    "clocks": "imported: log times are sensor times, not a host clock"})
-        if frames is not None:
-            for frame in _frames(Path(frames), Path(frame_times)):
-                writer.write_frame(frame)
-                counts["frames"] += 1
-        if events is not None:
-            decoder, last_us = None, 0
-            for packet in _event_packets(Path(events)):
-                # Decoding gives the exact count and, for files without host times, a log time.
-                decoder = decoder or StreamDecoder("EVT3", packet.width, packet.height)
-                cd, triggers = decoder.decode(packet.data)
-                last_us = max([last_us, *cd["t"][-1:].tolist(), *triggers["t"][-1:].tolist()])
-                counts["events"] += len(cd)
-                writer.write_packet(packet, log_time_ns=packet.host_time_ns or last_us * 1000)
-                counts["event_packets"] += 1
+        writer.add_metadata("rig", rig_record)
+        for frame in frames or ():
+            writer.write_frame(frame)
+            counts["frames"] += 1
+        decoder, last_us = None, 0
+        for packet in packets or ():
+            # Decoding gives the exact count and, for files without host times, a log time.
+            decoder = decoder or StreamDecoder("EVT3", packet.width, packet.height)
+            cd, triggers = decoder.decode(packet.data)
+            last_us = max([last_us, *cd["t"][-1:].tolist(), *triggers["t"][-1:].tolist()])
+            counts["events"] += len(cd)
+            writer.write_packet(packet, log_time_ns=packet.host_time_ns or last_us * 1000)
+            counts["event_packets"] += 1
+        if counts["frames"] == 0 and counts["event_packets"] == 0:
+            raise CaptureImportError(f"{rig_record['events_from'] or rig_record['frames_from']}: "
+                                     "no frames and no event packets to import")
         writer.add_metadata("recording", {"imported": counts})
+        writer.finish()
+        partial.replace(out)
     except (RigError, DecodeError):
         writer.finish()
-        out.unlink(missing_ok=True)
+        partial.unlink(missing_ok=True)
         raise
     except OSError as error:
         writer.finish()
+        partial.unlink(missing_ok=True)
         raise SessionError(f"{out}: cannot write: {error.strerror or error}") from None
-    writer.finish()
     return counts

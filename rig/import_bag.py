@@ -1,0 +1,196 @@
+"""RS frames and event packets from a ROS 2 bag, as the ROS 2 camera drivers publish them.
+
+Events: `event_camera_msgs/msg/EventPacket` (ros-event-camera's metavision_driver). Its `events`
+bytes are the sensor's raw stream cut at SDK-buffer boundaries, so the packets are decoded in
+order as one stream. For the evt3, evt2 and evt21 encodings the driver leaves `time_base` at 0
+and the message definition calls it undefined: event times come from decoding (the sensor's
+clock, us, triggers included), and `header.stamp` is the host time the driver received the
+packet's first buffer. evt3 bytes are kept as they are; evt2 / evt21 (little-endian words, as
+OpenEB delivers them) are decoded and re-encoded to EVT 3.0, the session's encoding. Other
+encodings (libcaer, libcaer_cmp, mono, trigger) are refused, naming the encoding.
+
+Frames: `sensor_msgs/msg/Image` (mono8, mono16, bayer_*8/16, rgb8, bgr8) and
+`sensor_msgs/msg/CompressedImage` (jpeg/png, as image_transport writes them). A frame's timing
+is not in those messages: exposure and line time come from a CSV, flags or rig.toml, and the
+header stamp marks the exposure start, middle or end (`FrameTiming.stamp`).
+
+Host times: the bag's own timestamps, when the recorder received each message. They are one
+clock for every topic, whatever each driver puts in its stamps, which is what the calibration's
+host-clock estimate needs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+
+from drivers.errors import RigError
+from drivers.interface import EventPacket, ReadoutDirection, RSFrame
+from drivers.session import messages
+from drivers.stream_decoder import StreamDecoder
+from drivers.stream_encoder import StreamEncoder
+from rig.bag_reader import Bag
+
+__all__ = ["EVENT_TYPES", "IMAGE_TYPES", "READOUT_TYPE", "STAMPS", "FrameTiming", "bag_frames", "bag_packets"]
+
+EVENT_TYPES = ("event_camera_msgs/msg/EventPacket",)
+RAW_IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
+IMAGE_TYPES = (RAW_IMAGE, COMPRESSED_IMAGE)
+READOUT_TYPE = messages.READOUT_TYPE
+# What an image's header.stamp marks: the first row's exposure start (what our own sessions
+# write), the middle of the frame's exposure span, or its end (the last row's exposure end).
+STAMPS = ("start", "middle", "end")
+
+_EVENT_ENCODINGS = {"evt3": "EVT3", "evt2": "EVT2", "evt21": "EVT21"}
+_ALIASES = {"8UC1": "mono8", "16UC1": "mono16", "bgr8": "rgb8"}
+_RAW_ENCODINGS = ("mono8", "mono16", "rgb8", "bgr8", "8UC1", "16UC1")
+
+
+class BagImportError(RigError):
+    """A bag whose frames or events cannot be imported."""
+
+
+@dataclass(frozen=True)
+class FrameTiming:
+    """How to time frames from a bag.
+
+    `rows` (from a CSV: frame index on the topic -> exposure_start_us, exposure_us, line_time_us)
+    wins over the header stamps and the fixed `exposure_us` / `line_time_us`.
+    """
+
+    exposure_us: float | None = None
+    line_time_us: float | None = None
+    stamp: str = "start"
+    rows: dict[int, dict] | None = None
+    bit_depth: int | None = None
+    source: str = ""
+    readout_topic: str | None = None  # a bag of ours (`rig export`): /rs/readout times every frame
+
+    def check(self, bag: Path) -> None:
+        if self.stamp not in STAMPS:
+            raise BagImportError(f"frame stamp must be one of {', '.join(STAMPS)}, not {self.stamp!r}")
+        if self.rows is not None or self.readout_topic is not None:
+            return
+        if self.exposure_us is None:
+            raise BagImportError(f"{bag}: image messages carry no exposure time: give --exposure-us "
+                                 "(and --line-time-us), a [lucid] table in --config rig.toml, or --frame-times CSV")
+        if self.stamp != "start" and self.line_time_us is None:
+            raise BagImportError(f"{bag}: --frame-stamp {self.stamp} needs the line time to find the exposure "
+                                 "start: give --line-time-us")
+
+
+def _raw_image(msg) -> tuple[np.ndarray, str]:
+    encoding = msg.encoding
+    if not (encoding in _RAW_ENCODINGS or encoding.startswith("bayer_")):
+        raise ValueError(f"image encoding {encoding!r} is not supported (mono8, mono16, bayer_*8/16, rgb8, bgr8)")
+    as_read = "rgb8" if encoding == "bgr8" else _ALIASES.get(encoding, encoding)
+    image = messages.image_from_message(SimpleNamespace(
+        encoding=as_read, height=msg.height, width=msg.width, step=msg.step, data=msg.data,
+        is_bigendian=msg.is_bigendian))
+    if image.dtype.byteorder == ">":
+        image = image.astype("<u2")
+    if encoding == "bgr8":
+        image = np.ascontiguousarray(image[..., ::-1])
+    return image, _ALIASES.get(encoding, encoding)
+
+
+def _compressed_image(msg) -> tuple[np.ndarray, str]:
+    # image_transport writes format as "<encoding>; <jpeg|png> compressed <encoding>", older drivers "jpeg".
+    fmt = msg.format.strip()
+    if "compresseddepth" in fmt.lower().replace(" ", ""):
+        raise ValueError(f"compressed depth images ({fmt!r}) are not camera frames")
+    image = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ValueError(f"compressed image ({fmt!r}) does not decode")
+    original = fmt.split(";")[0].strip()
+    if image.ndim == 3:
+        image = cv2.cvtColor(image[..., :3], cv2.COLOR_BGR2RGB)
+        return image, "rgb8"
+    if original.startswith("bayer_") and (original.endswith("16") == (image.dtype == np.uint16)):
+        return image, original
+    return image, "mono16" if image.dtype == np.uint16 else "mono8"
+
+
+def _first_row_start_ns(stamp_ns: int, timing: FrameTiming, exposure_ns: int, line_ns: int, rows: int) -> int:
+    span = (rows - 1) * line_ns + exposure_ns  # first row's exposure start to the last row's exposure end
+    return {"start": stamp_ns, "middle": stamp_ns - span // 2, "end": stamp_ns - span}[timing.stamp]
+
+
+def bag_frames(bag: Bag, topic: str, timing: FrameTiming) -> Iterator[RSFrame]:
+    """The image topic's messages as RS frames, in the bag's order."""
+    msgtype = bag.topics()[topic].msgtype
+    shape = None
+    last_start = None
+    readouts = bag.messages(timing.readout_topic) if timing.readout_topic else None
+    for k, (log_ns, msg) in enumerate(bag.messages(topic)):
+        try:
+            image, fmt = _compressed_image(msg) if msgtype == COMPRESSED_IMAGE else _raw_image(msg)
+        except ValueError as error:
+            raise BagImportError(f"{bag.path}: {topic} message {k}: {error}") from None
+        if shape is None:
+            shape = image.shape
+        elif image.shape != shape:
+            raise BagImportError(f"{bag.path}: {topic} message {k} is {image.shape[1]}x{image.shape[0]}, "
+                                 f"the first frame {shape[1]}x{shape[0]}")
+        if readouts is not None:
+            readout = next(readouts, (0, None))[1]
+            if readout is None:
+                raise BagImportError(f"{bag.path}: {timing.readout_topic} has fewer messages than {topic}")
+            yield RSFrame(image=image, pixel_format=fmt, bit_depth=int(readout.bit_depth),
+                          frame_id=int(readout.frame_id), exposure_start_ns=int(readout.exposure_start_ns),
+                          exposure_ns=int(readout.exposure_ns), line_time_ns=int(readout.line_time_ns),
+                          readout=ReadoutDirection(readout.readout), host_time_ns=int(readout.host_time_ns))
+            continue
+        if timing.rows is not None:
+            row = timing.rows.get(k)
+            if row is None:
+                raise BagImportError(f"{timing.source}: no row for frame {k} of {topic} (frames are counted from 0)")
+            start_ns, exposure_ns = row["start_us"] * 1000, row["exposure_us"] * 1000
+            line_ns = round(row["line_us"] * 1000)
+        else:
+            exposure_ns = round(timing.exposure_us * 1000)
+            line_ns = round((timing.line_time_us or 0.0) * 1000)
+            start_ns = _first_row_start_ns(messages.stamp_ns(msg.header.stamp), timing, exposure_ns, line_ns,
+                                           image.shape[0])
+        if last_start is not None and start_ns <= last_start:
+            raise BagImportError(f"{bag.path}: {topic} message {k} starts its exposure at {start_ns} ns, not after "
+                                 f"the previous frame's {last_start} ns: are the stamps or times right?")
+        last_start = start_ns
+        bits = (timing.bit_depth or 16) if image.dtype == np.uint16 else 8
+        yield RSFrame(image=image, pixel_format=fmt, bit_depth=bits, frame_id=k, exposure_start_ns=int(start_ns),
+                      exposure_ns=int(exposure_ns), line_time_ns=int(line_ns), host_time_ns=log_ns)
+
+
+def bag_packets(bag: Bag, topic: str) -> Iterator[EventPacket]:
+    """The event topic's packets as one EVT 3.0 stream, in the bag's order."""
+    encoding = None
+    decoder = encoder = None
+    for k, (log_ns, msg) in enumerate(bag.messages(topic)):
+        if msg.encoding not in _EVENT_ENCODINGS:
+            raise BagImportError(f"{bag.path}: {topic} packets are encoded {msg.encoding!r}; only "
+                                 f"{', '.join(_EVENT_ENCODINGS)} (Prophesee sensors) can be imported")
+        if encoding is None:
+            encoding = msg.encoding
+            if not (0 < msg.width <= 2048 and 0 < msg.height <= 2048):
+                raise BagImportError(f"{bag.path}: {topic} packets give a sensor size of {msg.width}x{msg.height}")
+        elif msg.encoding != encoding:
+            raise BagImportError(f"{bag.path}: {topic} message {k} is encoded {msg.encoding!r}, "
+                                 f"the stream before it {encoding!r}")
+        data = bytes(msg.events)
+        if encoding != "evt3":
+            decoder = decoder or StreamDecoder(_EVENT_ENCODINGS[encoding], msg.width, msg.height)
+            encoder = encoder or StreamEncoder("EVT3", width=msg.width, height=msg.height)
+            cd, triggers = decoder.decode(data)
+            try:
+                data = encoder.encode(cd, triggers)
+            except ValueError as error:
+                raise BagImportError(f"{bag.path}: {topic} message {k}: cannot re-encode {encoding} as "
+                                     f"EVT 3.0: {error}") from None
+        yield EventPacket(data=data, seq=int(msg.seq), width=int(msg.width), height=int(msg.height),
+                          host_time_ns=log_ns, encoding="evt3")
