@@ -1,9 +1,11 @@
 """Legacy Metavision/ATIS `.dat` files.
 
-A `% key value` text header, then one byte of event type and one of event size (absent when
-there is no header), then fixed-size records. Event2D (type 0) and EventCD (type 12) records are
-8 bytes: uint32 t (us), uint32 with x in bits 0..13, y in 14..27, polarity in bit 28. The 32-bit
-time wraps after about 71.6 minutes; we unwrap it. Trigger files (type 14) hold (p, t, id).
+A `% key value` text header, then one byte of event type and one of event size, then
+fixed-size records. A file without the header, of another event type or size, or with a
+geometry no sensor has is refused (random bytes must not decode as events). Event2D (type 0)
+and EventCD (type 12) records are 8 bytes: uint32 t (us), uint32 with x in bits 0..13, y in
+14..27, polarity in bit 28. The 32-bit time wraps after about 71.6 minutes; we unwrap it.
+Trigger files (type 14) hold (p, t, id).
 Source: OpenEB metavision_core/event_io/dat_tools.py and DAT_helper.h.
 """
 
@@ -26,13 +28,21 @@ _RECORD_TRIGGER = np.dtype({"names": ["p", "t", "id"], "formats": ["<i2", "<i8",
                             "offsets": [0, 8, 16], "itemsize": 24})
 
 
-def _geometry(fields: dict[str, str]) -> tuple[int | None, int | None]:
+_MAX_SIDE = 1 << 14  # x and y are 14-bit fields
+
+
+def _geometry(fields: dict[str, str], source: object) -> tuple[int | None, int | None]:
     def number(key: str) -> int | None:
         value = fields.get(key) or fields.get(key.lower())
-        try:
-            return int(value) if value else None
-        except ValueError:
+        if not value:
             return None
+        try:
+            side = int(value)
+        except ValueError:
+            raise DecodeError(source, f"DAT header {key} {value[:20]!r} is not a whole number") from None
+        if not 0 < side <= _MAX_SIDE:
+            raise DecodeError(source, f"DAT header {key} {side} is impossible (1 to {_MAX_SIDE} pixels)")
+        return side
     return number("Width"), number("Height")
 
 
@@ -43,13 +53,13 @@ def decode_dat(data: bytes, source: object = None) -> EventData:
     smallest geometry that holds their events.
     """
     fields, offset = split_header_lines(data)
-    if fields or data.startswith(b"% "):
-        if len(data) < offset + 2:
-            raise DecodeError(source, "DAT file ends before its event type and size bytes")
-        ev_type, ev_size = data[offset], data[offset + 1]
-        offset += 2
-    else:
-        ev_type, ev_size = 0, 8
+    if not data.startswith(b"% "):
+        # Metavision and N-CARS write a header; without one any bytes would "decode" (issue 19).
+        raise DecodeError(source, "header-less file: a DAT recording starts with '% ' header lines")
+    if len(data) < offset + 2:
+        raise DecodeError(source, "DAT file ends before its event type and size bytes")
+    ev_type, ev_size = data[offset], data[offset + 1]
+    offset += 2
     if ev_type in _CD_TYPES:
         record = _RECORD_CD
     elif ev_type == _TRIGGER_TYPE:
@@ -66,7 +76,7 @@ def decode_dat(data: bytes, source: object = None) -> EventData:
         warnings.warn(f"{source}: DAT file ends mid-record; kept {n} complete events, "
                       f"ignored {trailing} trailing bytes", TruncatedDataWarning, stacklevel=2)
     raw = np.frombuffer(data, record, count=n, offset=offset)
-    width, height = _geometry(fields)
+    width, height = _geometry(fields, source)
     cd = np.zeros(0, EVENT_DTYPE)
     triggers = np.zeros(0, TRIGGER_DTYPE)
     dropped = 0

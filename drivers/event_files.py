@@ -22,11 +22,13 @@ from drivers.raw_header import RawHeader, format_raw_header, parse_raw_header, s
 from drivers.stream_decoder import StreamDecoder
 from drivers.stream_encoder import StreamEncoder
 
-__all__ = ["iter_events", "read_events", "read_raw_header", "write_raw"]
+__all__ = ["DEFAULT_CHUNK_BYTES", "iter_events", "read_events", "read_raw_header", "write_raw"]
 
 _HEAD_BYTES = 1 << 16
 _RAW_KEYS = {"format", "evt", "system_ID", "geometry", "plugin_name"}
-_DEFAULT_CHUNK = 1 << 22
+# 256 KiB: a chunk's decoded events (~1.5 MB) stay in cache; 4 MiB chunks decoded EVT3 at 1.5x
+# faery, 64 KiB to 1 MiB at about 2x or more (benchmarks/bench_decode.py, issue 19).
+DEFAULT_CHUNK_BYTES = 1 << 18
 
 
 def _file_kind(path: Path, head: bytes) -> str:
@@ -88,7 +90,7 @@ def read_events(path: str | os.PathLike) -> EventData:
                      trailing_bytes=decoder.pending_bytes)
 
 
-def iter_events(path: str | os.PathLike, *, chunk_bytes: int = _DEFAULT_CHUNK) -> Iterator[EventData]:
+def iter_events(path: str | os.PathLike, *, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> Iterator[EventData]:
     """Stream a RAW file in chunks of about `chunk_bytes`, in memory bounded by the chunk size.
 
     Each yielded EventData holds the events decoded from one chunk (possibly none); `dropped`

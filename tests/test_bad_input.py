@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -83,6 +84,28 @@ def test_dat_with_unsupported_type_is_refused(tmp_path):
         drivers.read_events(path)
 
 
+@pytest.mark.parametrize("content, problem", [
+    (np.random.default_rng(0).integers(0, 256, 100_000, np.uint8).tobytes(), "header-less file"),
+    (b"\x00" * 64, "header-less file"),
+    (b"% Version 2\n" + bytes([40, 16]) + b"\x00" * 32, "DAT event type 40 is not supported"),
+    (b"% Version 2\n" + bytes([12, 16]) + b"\x00" * 32, "should have 8-byte records, header says 16"),
+    (b"% Version 2\n" + bytes([14, 8]) + b"\x00" * 32, "should have 24-byte records, header says 8"),
+    (b"% Width 0\n% Height 480\n" + bytes([12, 8]) + b"\x00" * 32, "Width 0 is impossible"),
+    (b"% Width 640\n% Height 99999\n" + bytes([12, 8]) + b"\x00" * 32, "Height 99999 is impossible"),
+    (b"% Width wide\n% Height 480\n" + bytes([12, 8]) + b"\x00" * 32, "Width 'wide' is not a whole number"),
+    (b"% Version 2\n", "ends before its event type and size"),
+])
+def test_bad_dat_files_are_refused_in_one_line(tmp_path, content, problem):
+    # Issue 19: 100 kB of random bytes named .dat "decoded" as 12,500 events on a 16384x16384 sensor.
+    path = tmp_path / "random.dat"
+    path.write_bytes(content)
+    with pytest.raises(DecodeError, match=re.escape(problem)) as info:
+        drivers.read_events(path)
+    assert str(info.value).startswith(f"{path}: ") and "\n" not in str(info.value)
+    with pytest.raises(DecodeError, match=re.escape(problem)):
+        list(drivers.iter_events(path))
+
+
 def test_header_without_end_stops_at_binary_data_that_looks_like_a_line():
     head = HEADER[:-6]  # no "% end": the payload starts at the first non-header line
     payload = b"% \x8a\x01\n" + b"\x00" * 8  # EVT words that happen to begin with "% "
@@ -139,3 +162,14 @@ def test_random_bytes_never_crash_any_decoder():
                 cd, tr = dec.decode(rng.integers(0, 256, int(rng.integers(0, 20000)), np.uint8).tobytes())
                 if len(cd):
                     assert int(cd["x"].max()) < 17 and int(cd["y"].max()) < 9
+
+
+def test_rig_info_on_random_bytes_named_dat_exits_1_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "random.dat"
+    path.write_bytes(np.random.default_rng(1).integers(0, 256, 100_000, np.uint8).tobytes())
+    proc = subprocess.run([sys.executable, "-m", "rig.cli", "info", str(path)], capture_output=True, text=True)
+    assert proc.returncode == 1 and proc.stdout == "" and proc.stderr.count("\n") == 1
+    assert str(path) in proc.stderr and "header-less file" in proc.stderr and "Traceback" not in proc.stderr
