@@ -16,11 +16,14 @@ import pytest
 from conftest import fuzz_budget
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mcap.reader import make_reader
 
 from calib.calibration import Calibration
-from drivers.errors import RigError
+from calib.errors import CalibrationError
+from drivers.errors import RigError, SessionError
 from drivers.interface import decode_packets
 from drivers.session.reader import SessionReader
+from drivers.session.recover import recover_session
 from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig
 from rig.simulate import simulate_session
 
@@ -70,6 +73,12 @@ def mutate(data: bytes, draw) -> bytes:
     return bytes(out)
 
 
+def assert_names_the_file(error: Exception, path: Path, kind: type) -> None:
+    """The error is of the expected type and its one line starts with the file it is about."""
+    assert isinstance(error, kind), f"{type(error).__name__} is not a {kind.__name__}: {error}"
+    assert str(error).startswith(f"{path}: ") and "\n" not in str(error), str(error)
+
+
 @settings(max_examples=fuzz_budget(60), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_mutated_sessions_give_results_or_typed_errors(session_file, tmp_path, data):
@@ -78,7 +87,46 @@ def test_mutated_sessions_give_results_or_typed_errors(session_file, tmp_path, d
     try:
         read_whole_session(path)
     except RigError as error:
-        assert "\n" not in str(error)
+        assert_names_the_file(error, path, SessionError)
+        assert "rig recover" in str(error) or "not an MCAP" in str(error)
+    # `rig recover` on the same file: a session that reads whole, or a SessionError naming the file.
+    fixed = tmp_path / "fixed.mcap"
+    try:
+        recover_session(path, fixed)
+    except RigError as error:
+        assert_names_the_file(error, path, SessionError)
+    else:
+        read_whole_session(fixed)
+
+
+def file_messages(path: Path) -> list[tuple]:
+    """Every message in file order as (topic, log time, sequence, data)."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        return [(ch.topic, m.log_time, m.sequence, bytes(m.data))
+                for _, ch, m in reader.iter_messages(log_time_order=False)]
+
+
+@settings(max_examples=fuzz_budget(30), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(fraction=st.floats(0.0, 1.0))
+def test_any_prefix_of_a_session_recovers_to_a_prefix_of_its_messages(session_file, tmp_path, fraction):
+    data = session_file.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:int(fraction * len(data))])
+    fixed = tmp_path / "fixed.mcap"
+    try:
+        report = recover_session(cut, fixed)
+    except SessionError as error:  # only a cut inside the file's first record (its header) has nothing to keep
+        assert_names_the_file(error, cut, SessionError)
+        assert int(fraction * len(data)) < 64
+        return
+    read_whole_session(fixed)  # a valid, indexed session
+    original, got = file_messages(session_file), file_messages(fixed)
+    assert got == original[:len(got)]
+    assert sum(report.messages.values()) == len(got)
+    # At most the chunk being cut (16 KiB before compression here) is lost, and that is reported.
+    if len(got) < len(original):
+        assert report.damage and report.damage[-1].end == len(data[:int(fraction * len(data))])
 
 
 json_values = st.recursive(st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=True)
@@ -96,7 +144,7 @@ def test_calibration_with_any_field_replaced_is_valid_or_refused(key, value):
     try:
         calibration = Calibration.from_dict(json.loads(json.dumps(data)), "c.json")
     except RigError as error:
-        assert str(error).startswith("c.json:") and "\n" not in str(error)
+        assert_names_the_file(error, Path("c.json"), CalibrationError)
     else:
         assert calibration.rs_size[0] > 0
 
@@ -104,6 +152,7 @@ def test_calibration_with_any_field_replaced_is_valid_or_refused(key, value):
 @settings(max_examples=fuzz_budget(200), deadline=None)
 @given(text=st.text(max_size=200))
 def test_rig_config_text_is_valid_or_refused(tmp_path_factory, text):
+    from drivers.backends import BackendError
     from rig.commands.record import load_rig_config
 
     path = tmp_path_factory.mktemp("cfg") / "rig.toml"
@@ -111,7 +160,7 @@ def test_rig_config_text_is_valid_or_refused(tmp_path_factory, text):
     try:
         load_rig_config(path)
     except RigError as error:
-        assert "\n" not in str(error)
+        assert_names_the_file(error, path, BackendError)
 
 
 toml_values = st.sampled_from(["0", "-1", "1e300", "nan", "true", '"x"', "[1, 2]", "[]", "{}", "3", "0.5",
@@ -123,6 +172,7 @@ toml_values = st.sampled_from(["0", "-1", "1e300", "nan", "true", '"x"', "[1, 2]
        key=st.sampled_from(["width", "height", "fps", "speed", "name", "offset_px", "c_pos", "readout", "enabled",
                             "drop_frame_prob", "exposure_us", "nonsense"]), value=toml_values)
 def test_rig_config_settings_are_valid_or_refused(tmp_path_factory, table, key, value):
+    from drivers.backends import BackendError
     from drivers.sim import SimRig
     from rig.commands.record import load_rig_config
 
@@ -131,7 +181,7 @@ def test_rig_config_settings_are_valid_or_refused(tmp_path_factory, table, key, 
     try:
         data = load_rig_config(path)
     except RigError as error:
-        assert str(error).startswith(str(path)) and "\n" not in str(error)
+        assert_names_the_file(error, path, BackendError)
         return
     if table not in ("lucid", "genicam", "prophesee"):  # accepted simulated rigs must really build
         SimRig(SimConfig.from_dict(data))
@@ -141,12 +191,12 @@ def test_rig_config_settings_are_valid_or_refused(tmp_path_factory, table, key, 
 
 def test_regression_invalid_utf8_in_a_session_record_is_one_line(session_file, tmp_path):
     data = session_file.read_bytes()
-    at = data.index(b"hybrid-rig 0.1.0")  # a string inside the software metadata record
+    at = data.index(b"hybrid-rig 0.1.0", data.index(b"software"))  # inside the software metadata record
     bad = tmp_path / "utf8.mcap"
     bad.write_bytes(data[:at] + b"\xff\xfe" + data[at + 2:])
     with pytest.raises(RigError) as info:
         read_whole_session(bad)
-    assert str(bad) in str(info.value) and "\n" not in str(info.value)
+    assert_names_the_file(info.value, bad, SessionError)
 
 
 @pytest.mark.parametrize("text, problem", [('[rs]\nwidth = "wide"\n', "[rs] width must be an integer"),
