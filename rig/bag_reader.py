@@ -15,7 +15,6 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import sqlite3
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -217,10 +216,17 @@ class Bag:
                 raise _file_error(file, error, f" after {index} messages on {topic}") from None
 
 
+_MAGICS = (b"\x89MCAP0\r\n", b"SQLite format 3\x00")
+
+
 def _file_error(file: Path, error: Exception, where: str = "") -> BagError:
-    detail = str(error).splitlines()[0][:120] if str(error) else type(error).__name__
-    if isinstance(error, sqlite3.DatabaseError) or "malformed" in detail or "truncat" in detail.lower():
-        kind = "truncated or corrupt"
-    else:
-        kind = "not a readable ROS 2 bag file"
+    detail = str(error).splitlines()[0] if str(error) else type(error).__name__
+    detail = detail.replace(f"{file}: ", "").replace(str(file), "the file")[:100]
+    try:
+        with open(file, "rb") as f:
+            head = f.read(16)
+    except OSError as os_error:
+        return BagError(f"{file}: cannot read: {os_error.strerror}")
+    # A file that starts as a bag does and still fails is damaged (a recording cut short, a partial copy).
+    kind = "truncated or corrupt" if head.startswith(_MAGICS) else "not a ROS 2 bag file (MCAP or sqlite3)"
     return BagError(f"{file}: {kind}{where} ({detail})")
