@@ -1,34 +1,53 @@
 """Recorder throughput on a worst-case rig: EVT3 at 50 Mev/s plus 2880x1860 8-bit Bayer frames at 20 fps.
 
-Synthetic payloads (sensor-like EVT3 words, noisy textured Bayer frames) are fed to the real
-recorder and session writer on 2 threads plus the writer thread:
+Synthetic payloads (sensor-like EVT3 words, noisy textured Bayer frames, 236 MB/s together) are fed
+to the real recorder and session writer, each camera on its own thread:
 
 * as fast as possible (the sources wait for the writer): the real-time factor, i.e. seconds of
-  rig data recorded per second of wall time (target >= 3x with the default compression);
-* paced at 1x as live cameras (a full queue drops): the drops (target 0).
+  rig data recorded per second of wall time, for each compression (target >= 1.5x with the default);
+* the peer: the plain `mcap` library writer (mcap_ros2's Writer over mcap's Writer) on one thread,
+  the same payloads interleaved by host time, the same compression (zstd at our level: mcap's
+  writer has no level option, so the benchmark sets it for that run only); target ratio >= 1.3;
+* paced at 1x as live cameras (a full queue drops): drops per stream (target 0), peak RSS (target
+  <= 3 GB), the queues' high-water marks, the compression periods and the file size.
+
+The last line is the summary: `summary: paced 60 s drops frames=N packets=M peak_rss_mb=R; fastest
+default=X.XXx plain_mcap=Y.YYx ratio=Z.ZZ`. `--seconds` sets every run's length; without it the
+fastest runs take 10 s and the paced run 60 s.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import heapq
+import resource
 import sys
 import tempfile
+import threading
 import time
+import types
 from pathlib import Path
 
+import mcap.writer
 import numpy as np
+import psutil
+import zstandard
+from mcap_ros2.writer import Writer as Ros2Writer
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from drivers.events import EVENT_DTYPE  # noqa: E402
-from drivers.interface import Backend, DeviceInfo, EventPacket, RSFrame  # noqa: E402
-from drivers.replay import paced  # noqa: E402
-from drivers.session.writer import SessionWriter  # noqa: E402
+from drivers.interface import Backend, DeviceInfo, EventEncoding, EventPacket, RSFrame  # noqa: E402
+from drivers.pacing import paced  # noqa: E402
+from drivers.session import messages  # noqa: E402
+from drivers.session.writer import COMPRESSIONS, DEFAULT_ZSTD_LEVEL, SessionWriter  # noqa: E402
 from drivers.stream_encoder import StreamEncoder  # noqa: E402
 from rig.recorder import record  # noqa: E402
 
 WIDTH, HEIGHT, FPS = 2880, 1860, 20
 EV_W, EV_H, EV_RATE, PACKET_US = 1280, 720, 50e6, 2000
+PACKETS_PER_S = 1_000_000 // PACKET_US
 
 
 def synthetic_packets(seconds: float, seed: int = 0) -> list[bytes]:
@@ -64,8 +83,10 @@ def synthetic_frames(n_distinct: int = 4, seed: int = 0) -> list[np.ndarray]:
 
 
 class FakeCamera(Backend):
-    def __init__(self, backend: str, seconds: float, pace: float | None, payload) -> None:
-        self.info = DeviceInfo(model="synthetic", serial="0", width=WIDTH, height=HEIGHT, backend=backend)
+    def __init__(self, live: bool, seconds: float, pace: float | None, payload) -> None:
+        # Live cameras drop when their queue is full; simulated ones wait for the writer.
+        self.info = DeviceInfo(model="synthetic", serial="0", width=WIDTH, height=HEIGHT,
+                               backend="lucid" if live else "sim", live=live)
         self.seconds, self.pace, self.payload = seconds, pace, payload
 
 
@@ -80,37 +101,136 @@ class FakeRS(FakeCamera):
 
 class FakeEvents(FakeCamera):
     def packets(self):
-        items = (EventPacket(data=d, seq=k, width=EV_W, height=EV_H, host_time_ns=k * PACKET_US * 1000)
+        items = (EventPacket(data=d, seq=k, width=EV_W, height=EV_H, host_time_ns=k * PACKET_US * 1000,
+                             encoding=EventEncoding.EVT3)
                  for k, d in enumerate(self.payload))
         return paced(items, lambda p: p.host_time_ns, self.pace) if self.pace else items
 
 
-def run(seconds: float, compression: str, pace: float | None, packets, frames) -> tuple[float, object, int]:
-    backend = "lucid" if pace else "sim"  # live cameras drop when the queue is full; sim sources wait
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "bench.mcap"
-        writer = SessionWriter(out, compression=compression)
-        start = time.perf_counter()
-        with FakeRS(backend, seconds, pace, frames) as rs, FakeEvents(backend, seconds, pace, packets) as ev:
+class PeakRSS:
+    """Samples this process's resident memory every 50 ms while in use."""
+
+    def __enter__(self) -> PeakRSS:
+        self.peak = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+        return self
+
+    def _sample(self) -> None:
+        process = psutil.Process()
+        while not self._stop.is_set():
+            self.peak = max(self.peak, process.memory_info().rss)
+            self._stop.wait(0.05)
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_recorder(folder: Path, seconds: float, compression: str, pace: float | None, packets, frames):
+    """(wall s, RecordingResult, file bytes, peak RSS bytes, CPU s of the process, CPU s of the writer thread)."""
+    out = folder / f"rec-{compression}-{'paced' if pace else 'fast'}.mcap"
+    writer = SessionWriter(out, compression=compression)
+    with PeakRSS() as rss:
+        start, cpu, thread_cpu = time.perf_counter(), cpu_s(), time.thread_time()
+        with FakeRS(bool(pace), seconds, pace, frames) as rs, FakeEvents(bool(pace), seconds, pace, packets) as ev:
             result = record(writer, rs, ev)
-        return time.perf_counter() - start, result, out.stat().st_size
+        wall, cpu, thread_cpu = time.perf_counter() - start, cpu_s() - cpu, time.thread_time() - thread_cpu
+    size = out.stat().st_size
+    out.unlink()
+    return wall, result, size, rss.peak, cpu, thread_cpu
+
+
+@contextlib.contextmanager
+def mcap_zstd_level(level: int):
+    """mcap's Writer compresses with `zstandard.compress(data)` (level 3): give it our level, for the peer only."""
+    original = mcap.writer.zstandard
+    mcap.writer.zstandard = types.SimpleNamespace(compress=lambda data: zstandard.compress(data, level))
+    try:
+        yield
+    finally:
+        mcap.writer.zstandard = original
+
+
+def run_plain_mcap(folder: Path, seconds: float, packets, frames) -> int:
+    """The peer: one thread, mcap_ros2's Writer (CDR by its generic encoder) over the plain mcap Writer."""
+    out = folder / "plain.mcap"
+    with mcap_zstd_level(DEFAULT_ZSTD_LEVEL), open(out, "wb") as f:
+        writer = Ros2Writer(f, chunk_size=4 << 20, compression=mcap.writer.CompressionType.ZSTD)
+        schemas = {name: writer.register_msgdef(name, text) for name, text in messages.MSGDEFS.items()}
+        rs = FakeRS(False, seconds, None, frames).frames()
+        ev = FakeEvents(False, seconds, None, packets).packets()
+        for item in heapq.merge(rs, ev, key=lambda item: item.host_time_ns):
+            t = item.host_time_ns
+            if isinstance(item, RSFrame):
+                image, readout = messages.frame_messages(item)
+                writer.write_message(messages.IMAGE_TOPIC, schemas[messages.IMAGE_TYPE], image, t, t, item.frame_id)
+                writer.write_message(messages.READOUT_TOPIC, schemas[messages.READOUT_TYPE], readout, t, t,
+                                     item.frame_id)
+            else:
+                writer.write_message(messages.EVENTS_TOPIC, schemas[messages.EVENTS_TYPE],
+                                     messages.packet_message(item), t, t, item.seq)
+        writer.finish()
+    size = out.stat().st_size
+    out.unlink()
+    return size
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=4.0, help="seconds of rig data")
-    parser.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
+    parser.add_argument("--seconds", type=float, help="seconds of rig data per run (default: 10 fast, 60 paced)")
+    parser.add_argument("--compression", default="zstd", choices=COMPRESSIONS, help="the default's compression")
+    parser.add_argument("--dir", type=Path, help="where the session files go (default: a temporary folder)")
+    parser.add_argument("--no-paced", action="store_true", help="skip the paced run (its summary fields read n/a)")
     args = parser.parse_args()
-    packets, frames = synthetic_packets(args.seconds), synthetic_frames()
-    mb_s = (sum(len(p) for p in packets) / args.seconds + frames[0].nbytes * FPS) / 1e6
-    print(f"rig data rate: {mb_s:.0f} MB/s (EVT3 {EV_RATE / 1e6:.0f} Mev/s + {WIDTH}x{HEIGHT} Bayer8 @ {FPS} fps)")
-    for compression in dict.fromkeys([args.compression, "lz4", "none"]):
-        wall, result, size = run(args.seconds, compression, None, packets, frames)
-        print(f"as fast as possible, {compression:4s}: {args.seconds / wall:.2f}x real time "
-              f"({wall:.2f} s for {args.seconds:.1f} s, file {size / 1e6:.0f} MB)")
-    wall, result, _ = run(args.seconds, args.compression, 1.0, packets, frames)
-    print(f"paced at 1x as live cameras, {args.compression}: drops frames {result.frames.dropped}, "
-          f"event packets {result.events.dropped} (target 0)")
+    fast_s = args.seconds or 10.0
+    paced_s = args.seconds or 60.0
+    packets, frames = synthetic_packets(max(fast_s, paced_s)), synthetic_frames()
+    mb_s = (sum(len(p) for p in packets[:PACKETS_PER_S]) + frames[0].nbytes * FPS) / 1e6
+    print(f"rig data rate: {mb_s:.0f} MB/s (EVT3 {EV_RATE / 1e6:.0f} Mev/s + {WIDTH}x{HEIGHT} Bayer8 @ {FPS} fps); "
+          f"{psutil.cpu_count()} CPUs, load average {psutil.getloadavg()[0]:.1f}")
+    with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
+        folder = Path(tmp)
+        factors = {}
+        fast_packets = packets[: int(fast_s * PACKETS_PER_S)]
+        for compression in dict.fromkeys([args.compression, *COMPRESSIONS]):
+            wall, result, size, peak, cpu, thread_cpu = run_recorder(folder, fast_s, compression, None, fast_packets,
+                                                                     frames)
+            factors[compression] = fast_s / wall
+            # CPU seconds per second of rig data say what an idle host would do, whatever the load now.
+            print(f"as fast as possible, {compression:4s}: {fast_s / wall:.2f}x real time "
+                  f"({mb_s * fast_s / wall:.0f} MB/s in; {wall:.2f} s for {fast_s:g} s; file {size / 1e6:.0f} MB, "
+                  f"peak RSS {peak / 1e6:.0f} MB; CPU {cpu / fast_s:.2f} s per rig s, writer thread "
+                  f"{thread_cpu / fast_s:.2f})")
+        start, cpu = time.perf_counter(), cpu_s()
+        size = run_plain_mcap(folder, fast_s, fast_packets, frames)
+        wall, cpu = time.perf_counter() - start, cpu_s() - cpu
+        plain = fast_s / wall
+        print(f"as fast as possible, plain mcap Writer, one thread, zstd level {DEFAULT_ZSTD_LEVEL}: {plain:.2f}x "
+              f"real time ({wall:.2f} s, file {size / 1e6:.0f} MB; CPU {cpu / fast_s:.2f} s per rig s)")
+        drops, peak_mb = ("n/a", "n/a"), "n/a"
+        if not args.no_paced:
+            wall, result, size, peak, cpu, _ = run_recorder(folder, paced_s, args.compression, 1.0,
+                                                            packets[: int(paced_s * PACKETS_PER_S)], frames)
+            f, e = result.frames, result.events
+            print(f"paced at 1x as live cameras, {args.compression}, {paced_s:g} s: drops frames {f.dropped}, "
+                  f"event packets {e.dropped} (target 0); queue high-water frames {f.queue_high_water}/"
+                  f"{f.queue_capacity}, packets {e.queue_high_water}/{e.queue_capacity}; file {size / 1e6:.0f} MB; "
+                  f"peak RSS {peak / 1e6:.0f} MB; wall {wall:.1f} s; CPU {cpu / paced_s:.2f} s per rig s")
+            for period in result.compression:
+                print(f"  compression {period['compression']}: from {period['from_s']:.1f} s for "
+                      f"{period['seconds']:.1f} s, {period['chunks']} chunks")
+            drops, peak_mb = (f.dropped, e.dropped), f"{peak / 1e6:.0f}"
+    print(f"process peak RSS (all runs): {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3:.0f} MB")
+    default = factors[args.compression]
+    print(f"summary: paced {paced_s:g} s drops frames={drops[0]} packets={drops[1]} peak_rss_mb={peak_mb}; "
+          f"fastest default={default:.2f}x plain_mcap={plain:.2f}x ratio={default / plain:.2f}")
 
 
 if __name__ == "__main__":

@@ -1,11 +1,15 @@
 """Record an RS camera and an event camera into one session, without ever blocking a camera on disk.
 
 Each source runs on its own thread and hands its items to the writer thread through a bounded
-queue. A live camera whose queue is full drops the item and the drop is counted (and stored in
-the file); a simulated or replayed source, which has no sensor to overrun, waits instead. A
-source that fails or stalls ends or pauses only its own stream: the gap is recorded and the other
-stream goes on. A disk error stops the recording, and the file is closed as far as it can be
-(what was written stays recoverable with `rig recover`).
+queue. The writer thread serializes and fills chunks; the session writer compresses them on worker
+threads and writes them from its disk thread. When a live camera's queue fills anyway (a busy
+host), the next chunks get cheaper compression (zstd, then lz4, then none) and go back once the
+queues are empty again; the `recording` metadata says when and for how long. Only a live camera
+whose queue is still full drops the item, and the drop is counted (and stored in the file); a
+simulated or replayed source, which has no sensor to overrun, waits instead. A source that fails or
+stalls ends or pauses only its own stream: the gap is recorded and the other stream goes on. A disk
+error stops the recording, and the file is closed as far as it can be (what was written stays
+recoverable with `rig recover`).
 """
 
 from __future__ import annotations
@@ -20,11 +24,15 @@ import numpy as np
 
 from drivers.evt3 import count_evt3_events
 from drivers.interface import EventPacket, EventSource, FrameSource, RSFrame
-from drivers.session.writer import SessionWriter
+from drivers.session.writer import COMPRESSIONS, SessionWriter
 
 __all__ = ["RecordingResult", "StreamStats", "record"]
 
 STALL_S = 2.0  # a stream silent this long is a gap in the session
+# Falling behind: a live queue this full makes the next chunks cheaper (at most one step per
+# DEGRADE_EVERY_S); below RECOVER_FILL for RECOVER_S they go one step back.
+DEGRADE_FILL, DEGRADE_EVERY_S = 0.5, 1.0
+RECOVER_FILL, RECOVER_S = 0.1, 3.0
 
 
 @dataclass
@@ -38,6 +46,8 @@ class StreamStats:
     error: str | None = None
     gaps: list[dict] = field(default_factory=list)
     last_host_ns: int = 0
+    queue_high_water: int = 0  # most items ever waiting in this stream's queue
+    queue_capacity: int = 0
 
 
 @dataclass
@@ -48,6 +58,9 @@ class RecordingResult:
     wall_s: float
     stopped_by: str  # "end", "duration", "interrupt", "disk"
     error: str | None = None
+    # Chunk compression over time: [{"compression", "from_s", "seconds", "chunks"}], one entry unless degraded.
+    compression: list[dict] = field(default_factory=list)
+    markers: list[dict] = field(default_factory=list)  # sync-box pulses: {"label", "host_time_ns"}
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -57,6 +70,9 @@ class RecordingResult:
         lines = [f"recorded {self.wall_s:.1f} s: {f.items} frames, {e.items} event packets "
                  f"({e.events / 1e6:.2f} M events, {e.bytes / 1e6:.1f} MB); "
                  f"drops: frames {f.dropped}, event packets {e.dropped}"]
+        for period in self.compression[1:]:
+            lines.append(f"falling behind: {period['compression']} compression from {period['from_s']:.1f} s "
+                         f"for {period['seconds']:.1f} s ({period['chunks']} chunks)")
         for name, s in (("frames", f), ("events", e)):
             if s.error:
                 lines.append(f"{name} stream failed: {s.error}")
@@ -73,7 +89,7 @@ class _Stream:
         self.items = items
         self.live = live
         self.queue: queue.Queue = queue.Queue(maxsize=capacity)
-        self.stats = StreamStats()
+        self.stats = StreamStats(queue_capacity=capacity)
         self.done = threading.Event()
         self.last_item = time.monotonic()
 
@@ -94,10 +110,12 @@ class _Stream:
                         self.queue.put_nowait(item)
                     except queue.Full:
                         self.stats.dropped += 1
+                    self.stats.queue_high_water = max(self.stats.queue_high_water, self.queue.qsize())
                 else:
                     while not stop.is_set():
                         try:
                             self.queue.put(item, timeout=0.1)
+                            self.stats.queue_high_water = max(self.stats.queue_high_water, self.queue.qsize())
                             break
                         except queue.Full:
                             continue
@@ -107,11 +125,51 @@ class _Stream:
             self.done.set()
 
 
+class _Degrader:
+    """Cheaper chunk compression while live queues fill, back again once they have emptied."""
+
+    def __init__(self, writer: SessionWriter, start: float) -> None:
+        self.writer = writer
+        self.ladder = COMPRESSIONS[COMPRESSIONS.index(writer.current_compression):]
+        self.level = 0
+        self.changed = self.calm_since = start
+        self.periods = [{"compression": self.ladder[0], "from_s": 0.0, "first_chunk": 0}]
+        self.start = start
+
+    def update(self, fill: float, now: float) -> None:
+        if fill >= DEGRADE_FILL:
+            self.calm_since = now
+            if self.level + 1 < len(self.ladder) and now - self.changed >= DEGRADE_EVERY_S:
+                self._set(self.level + 1, now)
+        elif fill > RECOVER_FILL:
+            self.calm_since = now
+        elif self.level > 0 and now - self.calm_since >= RECOVER_S and now - self.changed >= RECOVER_S:
+            self._set(self.level - 1, now)
+
+    def _set(self, level: int, now: float) -> None:
+        self.level, self.changed = level, now
+        self.writer.set_compression(self.ladder[level])
+        self.periods.append({"compression": self.ladder[level], "from_s": round(now - self.start, 3),
+                             "first_chunk": sum(self.writer.chunks_by_compression().values())})
+
+    def report(self, end: float) -> list[dict]:
+        """The periods with their length and chunk count (chunks are counted when they are started)."""
+        total = sum(self.writer.chunks_by_compression().values())
+        out = []
+        for k, period in enumerate(self.periods):
+            until = self.periods[k + 1] if k + 1 < len(self.periods) else {"from_s": end - self.start,
+                                                                           "first_chunk": total}
+            out.append({"compression": period["compression"], "from_s": period["from_s"],
+                        "seconds": round(until["from_s"] - period["from_s"], 3),
+                        "chunks": until["first_chunk"] - period["first_chunk"]})
+        return out
+
+
 def record(writer: SessionWriter, frames: FrameSource | None, events: EventSource | None, *,
            duration_s: float | None = None, truth: Iterator[tuple[np.ndarray, int, int]] | None = None,
            stop: threading.Event | None = None, progress: Callable[[str], None] | None = None,
-           markers: Callable[[str], None] | None = None, frame_queue: int = 16,
-           packet_queue: int = 512) -> RecordingResult:
+           markers: Callable[[str], int | None] | None = None, frame_queue: int = 32,
+           packet_queue: int = 1024) -> RecordingResult:
     """Record until the sources end, `duration_s` of wall time passes, or `stop` is set.
 
     Args:
@@ -120,7 +178,10 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
         truth: simulated sessions: (gs_image, rs_time_ns, log_time_ns) to store as ground truth.
         progress: called about twice a second with a one-line status.
         markers: called with "start" once the cameras stream and "stop" before they are stopped
-            (a sync box pulses both trigger inputs there).
+            (a sync box pulses both trigger inputs there); the host time it returns (time.time_ns,
+            the clock of frames and packets) is stored in the session's /sync/markers topic.
+        frame_queue, packet_queue: items each camera may have waiting (about 1.6 s and 2 s of the
+            worst-case rig: 170 and 265 MB) before a live camera drops.
     """
     stop = stop or threading.Event()
     streams: list[_Stream] = []
@@ -132,15 +193,18 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
         streams.append(_Stream("truth", truth, live=False, capacity=8))
     by_name = {s.name: s for s in streams}
     threads = [threading.Thread(target=s.produce, args=(stop,), name=f"rig-{s.name}", daemon=True) for s in streams]
+    live = [s for s in streams if s.live]
+    marks: list[dict] = []
     start = time.monotonic()
+    degrader = _Degrader(writer, start)
     for t in threads:
         t.start()
-    if markers:
-        markers("start")
     stopped_by, error = "end", None
     last_progress = 0.0
     truth_count = 0
     try:
+        if markers:
+            _mark(writer, markers, "start", marks)
         while True:
             wrote = False
             for s in streams:
@@ -150,11 +214,14 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
                     continue
                 wrote = True
                 truth_count += _write(writer, s, item)
-            elapsed = time.monotonic() - start
+            now = time.monotonic()
+            elapsed = now - start
+            if live:
+                degrader.update(max(s.queue.qsize() / s.queue.maxsize for s in live), now)
             if duration_s is not None and elapsed >= duration_s and not stop.is_set():
                 stopped_by = "duration"
                 if markers:
-                    markers("stop")
+                    _mark(writer, markers, "stop", marks)
                 stop.set()
             if not wrote:
                 if all(s.done.is_set() and s.queue.empty() for s in streams):
@@ -181,8 +248,10 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
     result = RecordingResult(frames=by_name["frames"].stats if "frames" in by_name else StreamStats(),
                              events=by_name["events"].stats if "events" in by_name else StreamStats(),
                              truth_images=truth_count, wall_s=time.monotonic() - start, stopped_by=stopped_by,
-                             error=error)
+                             error=error, markers=marks)
     try:
+        writer.flush()  # the last chunk counts in the compression report
+        result.compression = degrader.report(time.monotonic())
         writer.add_metadata("recording", result.to_dict())
         writer.finish()
     except OSError as err:
@@ -192,7 +261,14 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
 
 
 def _is_live(source: object) -> bool:
-    return getattr(getattr(source, "info", None), "backend", "") not in ("sim", "replay")
+    return bool(getattr(getattr(source, "info", None), "live", False))
+
+
+def _mark(writer: SessionWriter, markers: Callable[[str], int | None], label: str, marks: list[dict]) -> None:
+    host_time_ns = markers(label)
+    if host_time_ns is not None:
+        writer.write_marker(label, host_time_ns)
+        marks.append({"label": label, "host_time_ns": host_time_ns})
 
 
 def _write(writer: SessionWriter, stream: _Stream, item: object) -> int:

@@ -229,7 +229,7 @@ def test_live_camera_faster_than_the_disk_drops_are_counted(tmp_path):
     frame = next(rig.frames(0.05))
 
     class FastLiveCamera(Backend):
-        info = DeviceInfo(model="fake", serial="1", width=160, height=96, backend="lucid")
+        info = DeviceInfo(model="fake", serial="1", width=160, height=96, backend="lucid", live=True)
 
         def frames(self):
             for k in range(400):

@@ -7,9 +7,16 @@
 | /events | event_camera_msgs/msg/EventPacket | raw EVT 3.0 bytes as the sensor sent them, triggers included |
 | /truth/gs_image | sensor_msgs/msg/Image | simulated sessions only: sharp GS image (mono16, linear) at header.stamp |
 | /gs/image | sensor_msgs/msg/Image | `rig correct` output (its own file): GS frame at header.stamp, RS clock |
+| /sync/markers | hybrid_rig_msgs/msg/SyncMarker | sync-box pulses (start, stop), host clock of frames and packets |
+
+The two hot messages (Image, EventPacket) are a small header plus one byte array: `image_cdr` and
+`packet_cdr` serialize them with a few struct packs and one copy of the payload, byte for byte what
+mcap_ros2's generic encoder makes (a test checks), which walks the message dict field by field.
 """
 
 from __future__ import annotations
+
+import struct
 
 import numpy as np
 
@@ -19,13 +26,18 @@ __all__ = [
     "EVENTS_TOPIC",
     "GS_IMAGE_TOPIC",
     "IMAGE_TOPIC",
+    "MARKER_TOPIC",
     "MSGDEFS",
     "READOUT_TOPIC",
     "TRUTH_IMAGE_TOPIC",
     "frame_from_messages",
     "frame_messages",
+    "image_cdr",
+    "marker_message",
+    "packet_cdr",
     "packet_from_message",
     "packet_message",
+    "readout_message",
 ]
 
 IMAGE_TOPIC = "/rs/image"
@@ -33,6 +45,7 @@ READOUT_TOPIC = "/rs/readout"
 EVENTS_TOPIC = "/events"
 TRUTH_IMAGE_TOPIC = "/truth/gs_image"
 GS_IMAGE_TOPIC = "/gs/image"  # written by `rig correct` into its own corrected.mcap
+MARKER_TOPIC = "/sync/markers"
 
 _SEPARATOR = "=" * 80
 _HEADER = """std_msgs/Header header"""
@@ -73,8 +86,16 @@ string readout             # top_to_bottom or bottom_to_top
 uint8 bit_depth
 int64 camera_timestamp_ns  # the camera's own frame timestamp
 int64 host_time_ns         # host clock when the frame arrived""",
+    "hybrid_rig_msgs/msg/SyncMarker": f"""# A sync-box pulse into both trigger inputs (header.stamp = host_time_ns).
+{_HEADER}
+string label               # start or stop
+int64 host_time_ns         # host clock (time.time_ns, as frames and packets) just before the pulse
+{_DEPS}""",
 }
-IMAGE_TYPE, EVENTS_TYPE, READOUT_TYPE = MSGDEFS
+IMAGE_TYPE = "sensor_msgs/msg/Image"
+EVENTS_TYPE = "event_camera_msgs/msg/EventPacket"
+READOUT_TYPE = "hybrid_rig_msgs/msg/RSReadout"
+MARKER_TYPE = "hybrid_rig_msgs/msg/SyncMarker"
 
 _CHANNELS = {"mono8": 1, "mono16": 1, "rgb8": 3, "32FC1": 1}
 _BYTES = {"mono8": 1, "mono16": 2, "rgb8": 1, "32FC1": 4}
@@ -89,16 +110,21 @@ def stamp_ns(msg_stamp) -> int:
     return int(msg_stamp.sec) * 1_000_000_000 + int(msg_stamp.nanosec)
 
 
-def image_message(image: np.ndarray, encoding: str, stamp_time_ns: int, frame_id: str) -> dict:
+def _image_fields(image: np.ndarray, encoding: str) -> tuple[int, np.ndarray]:
+    """The row step in bytes and the pixels as a little-endian contiguous array."""
     channels = 1 if image.ndim == 2 else image.shape[2]
     if encoding.startswith("bayer_"):
         channels, width_bytes = 1, (2 if encoding.endswith("16") else 1)
     else:
         width_bytes = _BYTES[encoding]
     data = np.ascontiguousarray(image.astype(image.dtype.newbyteorder("<"), copy=False))
+    return image.shape[1] * channels * width_bytes, data
+
+
+def image_message(image: np.ndarray, encoding: str, stamp_time_ns: int, frame_id: str) -> dict:
+    step, data = _image_fields(image, encoding)
     return {"header": {"stamp": stamp(stamp_time_ns), "frame_id": frame_id}, "height": image.shape[0],
-            "width": image.shape[1], "encoding": encoding, "is_bigendian": 0,
-            "step": image.shape[1] * channels * width_bytes, "data": data.tobytes()}
+            "width": image.shape[1], "encoding": encoding, "is_bigendian": 0, "step": step, "data": data.tobytes()}
 
 
 def image_from_message(msg) -> np.ndarray:
@@ -118,14 +144,17 @@ def image_from_message(msg) -> np.ndarray:
     return np.ascontiguousarray(raw).view(dtype).reshape(shape)
 
 
+def readout_message(frame: RSFrame) -> dict:
+    """The /rs/readout message of one frame: its timing."""
+    return {"frame_id": frame.frame_id, "exposure_start_ns": frame.exposure_start_ns,
+            "exposure_ns": frame.exposure_ns, "line_time_ns": frame.line_time_ns, "rows": frame.height,
+            "readout": frame.readout.value, "bit_depth": frame.bit_depth,
+            "camera_timestamp_ns": frame.exposure_start_ns, "host_time_ns": frame.host_time_ns}
+
+
 def frame_messages(frame: RSFrame) -> tuple[dict, dict]:
     """The /rs/image and /rs/readout messages of one frame."""
-    image = image_message(frame.image, frame.pixel_format, frame.exposure_start_ns, "rs")
-    readout = {"frame_id": frame.frame_id, "exposure_start_ns": frame.exposure_start_ns,
-               "exposure_ns": frame.exposure_ns, "line_time_ns": frame.line_time_ns, "rows": frame.height,
-               "readout": frame.readout.value, "bit_depth": frame.bit_depth,
-               "camera_timestamp_ns": frame.exposure_start_ns, "host_time_ns": frame.host_time_ns}
-    return image, readout
+    return image_message(frame.image, frame.pixel_format, frame.exposure_start_ns, "rs"), readout_message(frame)
 
 
 def frame_from_messages(image_msg, readout_msg) -> RSFrame:
@@ -145,3 +174,84 @@ def packet_message(packet: EventPacket) -> dict:
 def packet_from_message(msg) -> EventPacket:
     return EventPacket(data=bytes(msg.events), seq=int(msg.seq), width=int(msg.width), height=int(msg.height),
                        host_time_ns=stamp_ns(msg.header.stamp), encoding=msg.encoding)
+
+
+def marker_message(label: str, host_time_ns: int) -> dict:
+    return {"header": {"stamp": stamp(host_time_ns), "frame_id": "sync_box"}, "label": label,
+            "host_time_ns": host_time_ns}
+
+
+# --- CDR without a per-field walk, for the two messages that carry the bulk of the bytes ----------------
+_CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
+
+
+class _CdrHead:
+    """The fields before a message's trailing byte array, aligned as CDR aligns them
+    (each primitive on a multiple of its size, counted from after the encapsulation header)."""
+
+    def __init__(self) -> None:
+        self.parts = [_CDR_LE]
+        self.size = 0
+
+    def _put(self, fmt: str, value, align: int) -> None:
+        pad = -self.size % align
+        if pad:
+            self.parts.append(bytes(pad))
+        packed = struct.pack(fmt, value)
+        self.parts.append(packed)
+        self.size += pad + len(packed)
+
+    def u8(self, value: int) -> None:
+        self._put("<B", value, 1)
+
+    def u32(self, value: int) -> None:
+        self._put("<I", value, 4)
+
+    def i32(self, value: int) -> None:
+        self._put("<i", value, 4)
+
+    def u64(self, value: int) -> None:
+        self._put("<Q", value, 8)
+
+    def string(self, text: str) -> None:
+        raw = text.encode() + b"\x00"
+        self.u32(len(raw))
+        self.parts.append(raw)
+        self.size += len(raw)
+
+    def header(self, stamp_ns: int, frame_id: str) -> None:
+        self.i32(int(stamp_ns // 1_000_000_000))
+        self.u32(int(stamp_ns % 1_000_000_000))
+        self.string(frame_id)
+
+    def with_bytes(self, payload) -> bytes:
+        """The message: these fields, then `payload` as a uint8[] sequence (length, then the bytes)."""
+        view = memoryview(payload).cast("B")
+        self.u32(view.nbytes)
+        return b"".join((*self.parts, view))
+
+
+def image_cdr(image: np.ndarray, encoding: str, stamp_time_ns: int, frame_id: str) -> bytes:
+    """`image_message(...)` serialized as CDR."""
+    step, data = _image_fields(image, encoding)
+    head = _CdrHead()
+    head.header(stamp_time_ns, frame_id)
+    head.u32(image.shape[0])
+    head.u32(image.shape[1])
+    head.string(encoding)
+    head.u8(0)
+    head.u32(step)
+    return head.with_bytes(data)
+
+
+def packet_cdr(packet: EventPacket) -> bytes:
+    """`packet_message(packet)` serialized as CDR."""
+    head = _CdrHead()
+    head.header(packet.host_time_ns, "events")
+    head.u32(packet.height)
+    head.u32(packet.width)
+    head.u64(packet.seq)
+    head.u64(0)  # time_base
+    head.string(str(packet.encoding))
+    head.u8(0)  # is_bigendian
+    return head.with_bytes(packet.data)

@@ -168,6 +168,16 @@ class SessionReader:
                 raise SessionError(f"{self.path}: bad truth image at log time {message.log_time}: {error}") from None
             yield messages.stamp_ns(decoded.header.stamp), image
 
+    def sync_markers(self) -> list[tuple[str, int]]:
+        """Sync-box pulses as (label, host time ns), on the host clock of frames and packets; [] if none."""
+        out = []
+        for _, message, decoded in self._decoded([messages.MARKER_TOPIC]):
+            try:
+                out.append((str(decoded.label), int(decoded.host_time_ns)))
+            except (ValueError, TypeError, AttributeError) as error:
+                raise SessionError(f"{self.path}: bad sync marker at log time {message.log_time}: {error}") from None
+        return out
+
 
 def _corrupt(path: Path, part: str, error: Exception) -> SessionError:
     """A damaged file makes the mcap library raise almost anything (struct, Unicode, zstd, CRC, key errors):
