@@ -3,8 +3,9 @@
 A session is already a ROS 2-profile MCAP file of CDR messages, so every message is copied byte
 for byte, with its log time, on a topic of the same name and type; the message definitions go
 with them. What only our tools read (metadata records, the calibration attachment) stays in the
-session. Messages keep the session's file order (arrival order: EVT words must be decoded in the
-order the sensor sent them); the MCAP index gives players log-time order.
+session. Players read in log-time order while EVT words must be decoded in the order the sensor
+sent them, so within a topic a log time never goes back: one that would (host-clock jitter
+between two packets) gets the time of the message before it.
 
 `ros2 bag play` publishes a topic only when its message package is installed: sensor_msgs always,
 event_camera_msgs with the ROS 2 event camera driver; /rs/readout (hybrid_rig_msgs, ours) is
@@ -64,6 +65,7 @@ def export_rosbag(session: str | os.PathLike, out_dir: str | os.PathLike) -> dic
     try:
         writer.open()
         connections: dict[int, object] = {}
+        last: dict[int, int] = {}
         store = get_typestore(Stores.ROS2_HUMBLE)
         with open(session, "rb") as f:
             for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
@@ -77,7 +79,11 @@ def export_rosbag(session: str | os.PathLike, out_dir: str | os.PathLike) -> dic
                                                  rihs01=store.hash_rihs01(schema.name),
                                                  offered_qos_profiles=[_qos(depth)])
                     connections[channel.id] = conn
-                writer.write(conn, message.log_time, message.data)
+                    last[channel.id] = message.log_time
+                # Players publish in log-time order, and an event stream must go out in the order it was
+                # sent: a packet logged a little earlier than the one before it (host jitter) takes its time.
+                last[channel.id] = max(last[channel.id], message.log_time)
+                writer.write(conn, last[channel.id], message.data)
                 counts[channel.topic] = counts.get(channel.topic, 0) + 1
         writer.close()
     except Exception as error:

@@ -372,3 +372,21 @@ def test_a_driver_bag_is_calibrated_and_corrected(tmp_path):
             truth_image = rig.gs_image(int(round(t * 1000)))
             gains.append(psnr(gs / 255.0, truth_image) - psnr(frame.image / 255.0, truth_image))
     assert np.mean(gains) > 1.0, gains
+
+
+@pytest.mark.parametrize("mode, plugin", [("FILE", StoragePlugin.MCAP), ("MESSAGE", StoragePlugin.SQLITE3)])
+def test_zstd_compressed_bags(prophesee_dir, tmp_path, mode, plugin):
+    # `ros2 bag record --compression-mode file|message --compression-format zstd`.
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+    bag = tmp_path / "bag"
+    writer = Writer(bag, version=8, storage_plugin=plugin)
+    writer.set_compression(CompressionMode[mode], CompressionFormat.ZSTD)
+    with writer:
+        conn = writer.add_connection("/event_camera/events", EVENTS, typestore=STORE)
+        for t, msg in _real_packets(prophesee_dir):
+            writer.write(conn, t, STORE.serialize_cdr(msg, EVENTS))
+    counts = import_session(tmp_path / "s.mcap", bag=bag)
+    want = drivers.read_events(prophesee_dir / "event_camera_codecs__evt3_trigger_1280x720.raw")
+    np.testing.assert_array_equal(_session_events(tmp_path / "s.mcap")[0], want.cd)
+    assert counts["event_packets"] == 105
