@@ -1,9 +1,10 @@
 """The replayable interface: what every camera backend gives (simulated, recorded, live).
 
 An RS camera is a `FrameSource` yielding `RSFrame`s; an event camera is an `EventSource`
-yielding `EventPacket`s of raw EVT 3.0 bytes exactly as the sensor sent them, so recording never
-decodes. `decode_packets` gives the CD and trigger arrays on demand. Backends are context
-managers; `open()` on an absent device raises `DeviceError` with what to check or install.
+yielding `EventPacket`s of raw EVT bytes exactly as the sensor sent them (labelled with the
+encoding the source read from the device or file), so recording never decodes. `decode_packets`
+gives the CD and trigger arrays on demand. Backends are context managers; `open()` on an absent
+device raises `DeviceError` with what to check or install.
 Sources are single-pass. RS times are integer nanoseconds on the RS camera clock; event times
 are integer microseconds on the event clock.
 """
@@ -22,6 +23,7 @@ from drivers.stream_decoder import StreamDecoder
 __all__ = [
     "DecodedPacket",
     "DeviceInfo",
+    "EventEncoding",
     "EventPacket",
     "EventSource",
     "FrameSource",
@@ -38,15 +40,39 @@ class ReadoutDirection(StrEnum):
     BOTTOM_TO_TOP = "bottom_to_top"
 
 
+class EventEncoding(StrEnum):
+    """Raw event stream formats; the values are what sessions store (`/events` encoding field)."""
+
+    EVT2 = "evt2"
+    EVT21 = "evt21"
+    EVT3 = "evt3"
+
+    @classmethod
+    def parse(cls, text: str) -> EventEncoding:
+        """'EVT3', 'evt3', 'EVT 3.0', 'EVT21', 'EVT 2.1' (HAL format names and RAW headers) -> the enum."""
+        key = str(text).strip().lower().replace(" ", "").replace(".0", "").replace(".", "")
+        try:
+            return cls(key)
+        except ValueError:
+            raise ValueError(f"unknown event encoding {text!r}; known: {', '.join(e.value for e in cls)}") from None
+
+
 @dataclass(frozen=True)
 class DeviceInfo:
-    """What a backend says about its device."""
+    """What a backend says about its device.
+
+    `backend` is the registry name that opened it (`drivers.backends`); `live` says whether it is
+    a real camera (recordings then run for a duration instead of until the source ends);
+    `encoding` is an event camera's stream format (None for RS cameras).
+    """
 
     model: str
     serial: str
     width: int
     height: int
-    backend: str  # "sim", "replay", "lucid", "genicam", "prophesee"
+    backend: str
+    live: bool = False
+    encoding: EventEncoding | None = None
     firmware: str = ""
     extra: dict[str, str] = field(default_factory=dict)
 
@@ -103,10 +129,11 @@ class RSFrame:
 
 @dataclass(frozen=True)
 class EventPacket:
-    """A buffer of raw EVT 3.0 words from an event camera, as the sensor sent it.
+    """A buffer of raw EVT words from an event camera, as the sensor sent it.
 
     Packets are slices of one continuous stream: decode them in order with one decoder
-    (`decode_packets`), since EVT 3.0 words depend on the words before them.
+    (`decode_packets`), since EVT words depend on the words before them. `encoding` has no
+    default: a source must say what its device streams (a string is read as `EventEncoding`).
     """
 
     data: bytes
@@ -114,7 +141,11 @@ class EventPacket:
     width: int
     height: int
     host_time_ns: int = 0
-    encoding: str = "evt3"
+    encoding: EventEncoding = field(kw_only=True)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.encoding, EventEncoding):
+            object.__setattr__(self, "encoding", EventEncoding.parse(self.encoding))
 
 
 @dataclass(frozen=True)
@@ -147,7 +178,7 @@ class FrameSource(Protocol):
 
 @runtime_checkable
 class EventSource(Protocol):
-    """An event camera: open, iterate raw EVT 3.0 packets once, close."""
+    """An event camera: open, iterate raw EVT packets once, close."""
 
     info: DeviceInfo
 

@@ -1,36 +1,20 @@
 """The file backend: a recorded session read back as a frame source and an event source.
 
 As fast as possible by default; `pace=1.0` replays in real time (2.0 twice as fast), keyed on
-the host receive times stored with each frame and packet, through the `paced` wrapper.
+the host receive times stored with each frame and packet (`drivers.pacing`). The event source's
+encoding is the one the session's packets carry.
 """
 
 from __future__ import annotations
 
 import os
-import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
-from typing import TypeVar
 
 from drivers.interface import Backend, DeviceInfo, EventPacket, RSFrame
+from drivers.pacing import paced
 
-__all__ = ["ReplayEventSource", "ReplayFrameSource", "paced"]
-
-T = TypeVar("T")
-
-
-def paced(items: Iterable[T], time_ns: Callable[[T], int], factor: float) -> Iterator[T]:
-    """Yield items no faster than their timestamps allow, sped up by `factor`."""
-    start_wall = None
-    start_item = 0
-    for item in items:
-        t = time_ns(item)
-        if start_wall is None:
-            start_wall, start_item = time.monotonic(), t
-        delay = (t - start_item) / 1e9 / factor - (time.monotonic() - start_wall)
-        if delay > 0:
-            time.sleep(delay)
-        yield item
+__all__ = ["ReplayEventSource", "ReplayFrameSource", "open_replay_source", "paced"]
 
 
 class _Replay(Backend):
@@ -47,10 +31,14 @@ class _Replay(Backend):
         self._reader = None
         with SessionReader(self.path) as reader:  # fail early, with the file's own message
             devices = reader.metadata().get("devices", {})
+            encoding = self._encoding(reader)
         dev = devices.get(self.role, {}) if isinstance(devices, dict) else {}
         self.info = DeviceInfo(model=str(dev.get("model", "unknown")), serial=str(dev.get("serial", "")),
                                width=int(dev.get("width", 0)), height=int(dev.get("height", 0)), backend="replay",
-                               extra={"file": str(self.path)})
+                               encoding=encoding, extra={"file": str(self.path)})
+
+    def _encoding(self, reader):  # noqa: ANN202 - RS sources have none
+        return None
 
     def open(self) -> None:
         self._reader = self._reader_type(self.path)
@@ -79,7 +67,20 @@ class ReplayEventSource(_Replay):
 
     role = "events"
 
+    def _encoding(self, reader):  # noqa: ANN202
+        packets = reader.packets()
+        try:
+            first = next(packets, None)
+        finally:
+            packets.close()
+        return first.encoding if first is not None else None
+
     def packets(self) -> Iterator[EventPacket]:
         self._start_pass("packets")
         items = self._reader.packets()
         return paced(items, lambda p: p.host_time_ns, self.pace) if self.pace else items
+
+
+def open_replay_source(arg: str, role: str, options: None, context) -> ReplayFrameSource | ReplayEventSource:
+    """The registry's `replay:PATH` backend (`drivers.backends`)."""
+    return (ReplayFrameSource if role == "rs" else ReplayEventSource)(arg)

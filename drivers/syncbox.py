@@ -6,7 +6,6 @@ command is a 64-byte HID report on 1 ms USB frames: expect about a millisecond o
 jitter. That is fine for a marker both sensors time-stamp themselves, and useless as a frame clock.
 
 Commands (MCP2221A datasheet, and Linux drivers/hid/hid-mcp2221.c):
-* 0x61 GET SRAM SETTINGS: reply bytes 22..25 hold the GP0..GP3 settings.
 * 0x60 SET SRAM SETTINGS: byte 7 bit 7 = load a new GPIO configuration from bytes 8..11
   (per pin: bits 2..0 function, 0 = GPIO; bit 3 direction, 0 = output; bit 4 output value).
 * 0x50 SET GPIO: per pin n, bytes 2+4n..5+4n = alter value, value, alter direction, direction.
@@ -23,7 +22,7 @@ from drivers.errors import DeviceError
 __all__ = ["MCP2221_PID", "MCP2221_VID", "SyncBox", "find_sync_boxes"]
 
 MCP2221_VID, MCP2221_PID = 0x04D8, 0x00DD
-_SET_GPIO, _SET_SRAM, _GET_SRAM = 0x50, 0x60, 0x61
+_SET_GPIO, _SET_SRAM = 0x50, 0x60
 _NOT_GPIO = 0xEE
 _REPORT = 64
 
@@ -33,9 +32,24 @@ def _hid_module(hid_module):
         return hid_module
     try:
         import hid  # the hidapi wheel (libusb backend); `hidraw` keeps the kernel driver bound
-    except ImportError:
+    except ImportError as error:
+        if "Unable to load" in str(error):  # the PyPI package `hid` (ctypes), looking for a system libhidapi
+            raise DeviceError(f"sync box: {HID_SHADOW}") from None
         raise DeviceError("sync box: the hidapi package is not installed (pip install hidapi)") from None
-    return hid
+    return _check_hidapi(hid)
+
+
+# PyPI's `hid` (pyhidapi) installs a module of the same name as hidapi's, with `hid.Device`
+# instead of `hid.device`; with both installed, whichever was installed last wins.
+HID_SHADOW = ("the `hid` module imported is the PyPI package 'hid' (pyhidapi, hid.Device), not hidapi's "
+              "(hid.device): pip uninstall hid, then pip install --force-reinstall hidapi")
+
+
+def _check_hidapi(module):  # noqa: ANN001, ANN202 - a module
+    if not hasattr(module, "device"):
+        raise DeviceError(f"sync box: {HID_SHADOW}" if hasattr(module, "Device") else
+                          f"sync box: the `hid` module at {getattr(module, '__file__', '?')} is not hidapi's")
+    return module
 
 
 def find_sync_boxes(hid_module=None) -> list[dict]:
@@ -47,21 +61,31 @@ def find_sync_boxes(hid_module=None) -> list[dict]:
 class SyncBox:
     """One MCP2221A; `pin` (0..3) drives the trigger lines.
 
+    The GP settings are kept here, never read back from the chip and written again: SRAM
+    read-back does not reflect what SET GPIO changed since, so a read-modify-write of the SRAM
+    settings can revert other pins (the Linux hid-mcp2221 driver caches them the same way).
+
     Args:
         hid_module: the hidapi module (tests pass a fake that records reports).
         path: a specific device from `find_sync_boxes()`; default the first.
+        gp_settings: GP0..GP3 settings written only if `pin` is not a GPIO yet (SET SRAM writes all four):
+            per pin bits 2..0 function (0 = GPIO), bit 3 direction (1 = input), bit 4 output value.
     """
 
     pin: int = 0
     hid_module: object = None
     path: bytes | None = None
     host_times_ns: list[int] = field(default_factory=list)
+    gp_settings: tuple[int, int, int, int] = (0x08, 0x08, 0x08, 0x08)
+    timeout_ms: int = 1000
 
     def __post_init__(self) -> None:
         if not 0 <= self.pin <= 3:
             raise ValueError(f"SyncBox: pin must be 0..3 (GP0..GP3), not {self.pin}")
         self._hid = _hid_module(self.hid_module)
         self._dev = None
+        self._gp = list(self.gp_settings)
+        self._gp[self.pin] = 0x00  # GPIO function, output, low
 
     def open(self) -> None:
         dev = self._hid.device()
@@ -74,10 +98,11 @@ class SyncBox:
             raise DeviceError("sync box (MCP2221A 04d8:00dd) not found or not accessible: plug it in, and add a "
                               'udev rule ATTRS{idVendor}=="04d8", ATTRS{idProduct}=="00dd", MODE="0666"') from None
         self._dev = dev
-        settings = self._command([_GET_SRAM])
-        pins = list(settings[22:26])
-        pins[self.pin] = 0x00  # GPIO function, output, low
-        self._command([_SET_SRAM, 0, 0, 0, 0, 0, 0, 0x80, *pins])
+        try:
+            self._drive(False, direction=True)  # already a GPIO: make it an output, low
+        except _NotGpio:
+            self._command([_SET_SRAM, 0, 0, 0, 0, 0, 0, 0x80, *self._gp])  # all four pins, from the local copy
+            self._drive(False, direction=True)
 
     def close(self) -> None:
         if self._dev is not None:
@@ -93,16 +118,25 @@ class SyncBox:
 
     def set_level(self, high: bool) -> int:
         """Drive the pin; returns the host time (ns) just before the command went out."""
+        t = time.time_ns()  # the host clock frames and packets are stamped with
+        self._drive(high)
+        self.host_times_ns.append(t)
+        return t
+
+    def _drive(self, high: bool, *, direction: bool = False) -> None:
+        """SET GPIO for our pin only: its value, and with `direction` its direction (output)."""
         report = [0] * 18
         report[0] = _SET_GPIO
         base = 2 + 4 * self.pin
         report[base], report[base + 1] = 1, int(bool(high))
-        t = time.monotonic_ns()
+        if direction:
+            report[base + 2], report[base + 3] = 1, 0
         reply = self._command(report)
         if reply[base + 1] == _NOT_GPIO:
+            if direction:
+                raise _NotGpio
             raise DeviceError(f"sync box: GP{self.pin} is not configured as a GPIO")
-        self.host_times_ns.append(t)
-        return t
+        self._gp[self.pin] = (self._gp[self.pin] & ~0x10) | (0x10 if high else 0)
 
     def pulse(self, width_ms: float = 5.0) -> int:
         """A marker pulse (rising then falling edge); returns the host time of the rising command."""
@@ -115,10 +149,20 @@ class SyncBox:
         if self._dev is None:
             raise DeviceError("sync box: call open() first")
         report = bytes(payload) + bytes(_REPORT - len(payload))
-        self._dev.write(b"\x00" + report)  # report id 0, then the 64-byte report
-        reply = bytes(self._dev.read(_REPORT, 1000))
+        try:
+            self._dev.write(b"\x00" + report)  # report id 0, then the 64-byte report
+            reply = bytes(self._dev.read(_REPORT, self.timeout_ms))
+        except (OSError, ValueError) as error:  # hidapi: device gone, or not open
+            raise DeviceError(f"sync box: command 0x{payload[0]:02x} failed: {error}") from None
+        if not reply:
+            raise DeviceError(f"sync box: no reply to command 0x{payload[0]:02x} within {self.timeout_ms} ms "
+                              "(unplugged, or not an MCP2221A?)")
         if len(reply) < 2 or reply[0] != payload[0]:
-            raise DeviceError(f"sync box: no reply to command 0x{payload[0]:02x} (is it an MCP2221A?)")
+            raise DeviceError(f"sync box: bad reply to command 0x{payload[0]:02x} (is it an MCP2221A?)")
         if reply[1] != 0:
             raise DeviceError(f"sync box: command 0x{payload[0]:02x} failed with status 0x{reply[1]:02x}")
         return reply
+
+
+class _NotGpio(Exception):
+    """The pin's function is not GPIO (SET GPIO answered 0xEE)."""

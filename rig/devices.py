@@ -1,49 +1,51 @@
-"""Discovery for `rig devices`: each kind of hardware, what is found, and what is missing to use it."""
+"""Discovery for `rig devices`: each kind of hardware, what is found, and what is missing to use it.
+
+Every probe runs in its own daemon thread with a deadline: an SDK that blocks on a silent camera
+(a GigE discovery that never returns, a HAL stuck opening a board) is reported as not answering
+instead of hanging the command.
+"""
 
 from __future__ import annotations
 
-import importlib.util
+import threading
+import time
+from collections.abc import Callable
 
-__all__ = ["list_devices"]
+__all__ = ["PROBE_TIMEOUT_S", "list_devices"]
+
+PROBE_TIMEOUT_S = 8.0
 
 
 def _lucid(cti: str | None) -> dict:
     devices, missing = [], []
-    if importlib.util.find_spec("arena_api") is not None:
+    try:
+        from arena_api.system import system
+    except ImportError:
+        missing.append("arena_api (LUCID Arena SDK) for --rs lucid")
+    else:
         try:
-            from arena_api.system import system
-
             devices += [f"{d.get('model')} serial {d.get('serial')} (Arena)" for d in system.device_infos]
         except Exception as error:  # noqa: BLE001 - a broken SDK install is reported, not raised
             missing.append(f"arena_api is installed but failed: {error}")
-    else:
-        missing.append("arena_api (LUCID Arena SDK) for --rs lucid")
-    from drivers.lucid import find_gentl_producers
+    from drivers.errors import DeviceError
+    from drivers.genicam import find_gentl_producers, gentl_devices
 
     producers = find_gentl_producers(cti)
     if not producers:
         missing.append("a GenTL producer (.cti) via --cti or GENICAM_GENTL64_PATH for --rs genicam")
-    elif importlib.util.find_spec("harvesters") is None:
-        missing.append("harvesters for --rs genicam: pip install 'hybrid-rig[hardware]'")
     else:
-        from harvesters.core import Harvester
-
-        h = Harvester()
         try:
-            for p in producers:
-                h.add_file(p, check_validity=True)
-            h.update()
-            devices += [f"{d.model} serial {d.serial_number} (GenTL {producers[0]})" for d in h.device_info_list]
-        except Exception as error:  # noqa: BLE001
-            missing.append(f"GenTL producer could not be loaded: {error}")
-        finally:
-            h.reset()
+            devices += gentl_devices(producers)
+        except DeviceError as error:
+            missing.append(str(error))
     return {"status": f"{len(devices)} found", "devices": devices, "missing": missing}
 
 
 def _prophesee() -> dict:
     devices, missing = [], []
-    if importlib.util.find_spec("metavision_hal") is None:
+    try:
+        import metavision_hal  # noqa: F401 - only whether it imports
+    except ImportError:
         missing.append("metavision_hal (OpenEB) to stream: build OpenEB with Python bindings")
     try:
         from drivers.prophesee_usb import find_prophesee_boards
@@ -67,5 +69,28 @@ def _sync_box() -> dict:
             "missing": []}
 
 
-def list_devices(*, cti: str | None = None) -> dict:
-    return {"lucid": _lucid(cti), "prophesee": _prophesee(), "sync_box": _sync_box()}
+def _bounded(probes: dict[str, Callable[[], dict]], timeout_s: float) -> dict:
+    """Run the probes side by side; one that has not returned by the deadline is reported as silent."""
+    results: dict[str, dict] = {}
+
+    def run(kind: str, probe: Callable[[], dict]) -> None:
+        try:
+            results[kind] = probe()
+        except Exception as error:  # noqa: BLE001 - a probe's failure is a finding
+            results[kind] = {"status": "unknown", "devices": [], "missing": [f"{type(error).__name__}: {error}"]}
+
+    threads = {kind: threading.Thread(target=run, args=(kind, probe), name=f"rig-devices-{kind}", daemon=True)
+               for kind, probe in probes.items()}
+    for t in threads.values():
+        t.start()
+    deadline = time.monotonic() + timeout_s  # one deadline for all: the probes run together
+    for t in threads.values():
+        t.join(max(0.0, deadline - time.monotonic()))
+    return {kind: results.get(kind) or {
+        "status": "no answer", "devices": [],
+        "missing": [f"discovery did not answer within {timeout_s:g} s: an SDK is blocked on a device "
+                    "(unplug and replug it, or check its power and network link)"]} for kind in probes}
+
+
+def list_devices(*, cti: str | None = None, timeout_s: float = PROBE_TIMEOUT_S) -> dict:
+    return _bounded({"lucid": lambda: _lucid(cti), "prophesee": _prophesee, "sync_box": _sync_box}, timeout_s)

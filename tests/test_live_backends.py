@@ -1,21 +1,38 @@
-"""Live camera backends at their boundaries: GenTL against the TLSimu producer, the vendor SDKs,
-pyusb and the HID sync box against faithful fakes of their APIs."""
+"""Live camera backends at their boundaries: GenTL against the TLSimu producer; the vendor SDKs, pyusb
+and the HID sync box against fakes of each supported version's real API (tests/sdk_fakes.py).
+The contract every backend keeps is tests/test_backend_contract.py; here, each SDK's own pitfalls."""
 
 from __future__ import annotations
 
-import ctypes
+import glob
 import os
+import sys
+import tempfile
+import threading
+import time
 import types
 from pathlib import Path
 
 import numpy as np
 import pytest
+from sdk_fakes import (
+    EXPOSURE_STEP_US,
+    OPENEB_VERSIONS,
+    FakeArenaDevice,
+    FakeHal,
+    FakeMcp2221,
+    fake_arena,
+    fake_hidapi,
+    fake_pyhidapi,
+)
 
 import drivers
+import drivers.prophesee
 from drivers.errors import DeviceError
-from drivers.interface import decode_packets
-from drivers.lucid import GenTLFrameSource, LucidFrameSource
-from drivers.prophesee import PropheseeEventSource
+from drivers.genicam import GenTLFrameSource, GenTLOptions
+from drivers.interface import EventEncoding, decode_packets
+from drivers.lucid import LucidFrameSource, LucidOptions
+from drivers.prophesee import PropheseeEventSource, PropheseeOptions
 from drivers.prophesee_usb import find_prophesee_boards
 from drivers.session.reader import SessionReader
 from drivers.session.writer import SessionWriter
@@ -31,13 +48,22 @@ def _tlsimu() -> str:
     return path
 
 
-def test_gentl_route_records_from_the_tlsimu_producer(tmp_path):
-    source = GenTLFrameSource(_tlsimu(), max_frames=12, line_time_us=15.0)
+# --- GenTL through harvesters ---------------------------------------------------------------------------
+def test_gentl_route_records_from_the_tlsimu_producer_and_says_what_it_could_not_set(tmp_path):
+    source = GenTLFrameSource(_tlsimu(), GenTLOptions(max_frames=12, line_time_us=15.0, exposure_us=900.0,
+                                                      ptp_timeout_s=0.1))
     writer = SessionWriter(tmp_path / "gentl.mcap")
-    with source:
+    with pytest.warns(UserWarning, match="not configured") as caught:
+        source.open()
+    try:
         assert source.info.backend == "genicam" and source.info.width == 512 and "TLSimu" in source.info.model
-        assert source.info.extra["line_time_source"] == "rig config or calibration"
+        assert source.info.live and source.info.extra["line_time_source"] == "rig config or calibration"
+        missing = source.info.extra["not_configured"]
+        assert "ExposureTime" in missing and "ExposureActive" in missing and "PtpEnable" in missing
         result = record(writer, source, None)
+    finally:
+        source.close()
+    assert "ExposureActive" in str(caught[0].message)
     assert result.frames.items == 12 and result.frames.error is None
     with SessionReader(tmp_path / "gentl.mcap") as s:
         frames = list(s.frames())
@@ -53,61 +79,24 @@ def test_gentl_without_a_producer_says_what_to_do(monkeypatch):
         GenTLFrameSource()
 
 
-# --- LUCID Arena SDK, faked with its documented API ------------------------------------------------
-class _Node:
-    def __init__(self, value=None):
-        self.value = value
+# --- LUCID arena_api --------------------------------------------------------------------------------------
+def _lucid(device: FakeArenaDevice, **options) -> LucidFrameSource:
+    return LucidFrameSource("223400123", LucidOptions(**{"pixel_format": "Mono8", "ptp_timeout_s": 1.0, **options}),
+                            arena=fake_arena(device))
 
 
-class _FakeArenaDevice:
-    def __init__(self, width=64, height=48, n_frames=5):
-        self.nodemap = {name: _Node() for name in (
-            "PixelFormat", "ExposureAuto", "ExposureTime", "GainAuto", "Gain", "AcquisitionFrameRateEnable",
-            "AcquisitionFrameRate", "PtpEnable", "LineSelector", "LineMode", "LineSource")}
-        self.nodemap["Width"], self.nodemap["Height"] = _Node(width), _Node(height)
-        self.tl_stream_nodemap = {k: _Node() for k in ("StreamBufferHandlingMode", "StreamAutoNegotiatePacketSize",
-                                                        "StreamPacketResendEnable")}
-        self.width, self.height, self.n_frames = width, height, n_frames
-        self.k, self.requeued, self.streaming = 0, 0, False
-
-    def start_stream(self, n):
-        self.streaming = True
-
-    def stop_stream(self):
-        self.streaming = False
-
-    def get_buffer(self, timeout=2000):
-        if self.k >= self.n_frames:
-            raise TimeoutError("no buffer")  # the SDK raises on timeout
-        data = (ctypes.c_ubyte * (self.width * self.height))(*((np.arange(self.width * self.height) + self.k) % 256))
-        buf = types.SimpleNamespace(width=self.width, height=self.height, pbytes=data, frame_id=self.k,
-                                    timestamp_ns=1_000_000_000 + self.k * 50_000_000, is_incomplete=False)
-        self.k += 1
-        return buf
-
-    def requeue_buffer(self, buf):
-        self.requeued += 1
-
-
-def _fake_arena(device):
-    system = types.SimpleNamespace(device_infos=[{"model": "TRI054S-CC", "serial": "223400123", "version": "1.2"}],
-                                   create_device=lambda info: [device], destroy_device=lambda: None)
-    factory = types.SimpleNamespace(copy=lambda b: b, destroy=lambda b: None)
-    return types.SimpleNamespace(system=types.SimpleNamespace(system=system),
-                                 buffer=types.SimpleNamespace(BufferFactory=factory))
-
-
-def test_lucid_backend_configures_the_camera_and_records(tmp_path):
-    device = _FakeArenaDevice()
-    source = LucidFrameSource("223400123", pixel_format="Mono8", exposure_us=800, fps=30, line_time_us=9.5,
-                              arena=_fake_arena(device))
+@pytest.mark.parametrize("version", ["2.0.1", "1.0"])  # buffers with pdata only / with pbytes
+def test_lucid_backend_configures_the_camera_and_records(tmp_path, version):
+    device = FakeArenaDevice(version)
+    source = _lucid(device, exposure_us=800, fps=30, line_time_us=9.5)
     writer = SessionWriter(tmp_path / "lucid.mcap")
     with source:
         nm = device.nodemap
-        assert (nm["LineMode"].value, nm["LineSource"].value, nm["LineSelector"].value) == (
-            "Output", "ExposureActive", "Line1")
-        assert nm["PtpEnable"].value is True and nm["ExposureTime"].value == 800 and nm["ExposureAuto"].value == "Off"
-        assert source.info.model == "TRI054S-CC"
+        assert (nm["LineSelector"].value, nm["LineMode"].value, nm["LineSource"].value) == (
+            "Line1", "Output", "ExposureActive")
+        assert nm["PtpEnable"].value is True and nm["ExposureAuto"].value == "Off"
+        assert nm["AcquisitionFrameRate"].value == 30 and source.info.extra["PtpStatus"] == "Slave"
+        assert source.info.model == "TRI054S-CC" and source.info.live
         assert source.info.extra["line_time_source"] == "rig config or calibration"
         result = record(writer, source, None)
     assert result.frames.items == 5 and "TimeoutError" in result.frames.error  # the camera stopped delivering
@@ -115,91 +104,121 @@ def test_lucid_backend_configures_the_camera_and_records(tmp_path):
     with SessionReader(tmp_path / "lucid.mcap") as s:
         frames = list(s.frames())
     assert frames[2].image[0, :3].tolist() == [2, 3, 4] and frames[1].exposure_start_ns == 1_050_000_000
-    assert frames[0].line_time_ns == 9500 and frames[0].exposure_ns == 800_000
+    # the exposure the camera took (its 9.53 us step), not the one asked for
+    taken = round(800 / EXPOSURE_STEP_US) * EXPOSURE_STEP_US
+    assert frames[0].line_time_ns == 9500 and frames[0].exposure_ns == round(taken * 1000) != 800_000
+
+
+def test_lucid_sets_the_frame_rate_before_a_long_exposure_and_names_the_range():
+    device = FakeArenaDevice()  # 10 fps, 5 ms now: 45 ms fits only once the rate is 20 fps
+    with _lucid(device, exposure_us=45_000, fps=20) as source:
+        assert float(source.info.extra["ExposureTime"]) == pytest.approx(45_000, abs=EXPOSURE_STEP_US)
+    device = FakeArenaDevice()
+    with pytest.raises(DeviceError, match=r"ExposureTime = 40000 is outside 20\.\.33183.* at 30 fps"):
+        _lucid(device, exposure_us=40_000, fps=30).open()
+
+
+def test_lucid_lowers_a_long_exposure_before_raising_the_rate():
+    device = FakeArenaDevice()
+    device.nodemap["ExposureTime"].value = 90_000.0  # at 10 fps: 60 fps is out of reach until it is shorter
+    with _lucid(device, exposure_us=1000, fps=60):
+        assert device.nodemap["AcquisitionFrameRate"].value == 60
+
+
+def test_lucid_exposure_active_needs_a_line_that_can_output():
+    with _lucid(device := FakeArenaDevice(), exposure_active_line="Line2"):
+        assert device.lines.mode["Line2"] == "Output" and device.lines.source["Line2"] == "ExposureActive"
+    with pytest.raises(DeviceError, match="Line0 cannot output ExposureActive.*lines that can: Line1, Line2, Line3"):
+        _lucid(FakeArenaDevice(), exposure_active_line="Line0").open()
+
+
+def test_lucid_waits_for_the_ptp_lock_and_warns_when_it_does_not_come():
+    start = time.monotonic()
+    with pytest.warns(UserWarning, match="PTP not locked after 0.2 s .PtpStatus Listening"):
+        source = _lucid(FakeArenaDevice(ptp_lock_s=None), ptp_timeout_s=0.2)
+        source.open()
+    assert time.monotonic() - start >= 0.2 and source.info.extra["PtpStatus"] == "Listening"
+    source.close()
 
 
 def test_lucid_absent_camera_and_missing_sdk():
-    fake = _fake_arena(_FakeArenaDevice())
     with pytest.raises(DeviceError, match="no LUCID camera with serial 999"):
-        LucidFrameSource("999", arena=fake).open()
+        LucidFrameSource("999", arena=fake_arena(FakeArenaDevice())).open()
     with pytest.raises(DeviceError, match="arena_api"):
         LucidFrameSource()
 
 
-# --- Prophesee Metavision HAL, faked ----------------------------------------------------------------
-class _FakeHal:
-    class I_TriggerIn:  # noqa: N801 - the HAL's own name
-        class Channel:
-            MAIN, AUX, LOOPBACK = 0, 1, 2
-
-    def __init__(self, payload: bytes, chunk: int = 65536):
-        self.payload, self.chunk = payload, chunk
-        self.enabled, self.biases, self.erc = [], {}, None
-        hal = self
-
-        class Stream:
-            def __init__(self):
-                self.pos, self.started = 0, False
-
-            def start(self):
-                self.started = True
-
-            def stop(self):
-                self.started = False
-
-            def wait_next_buffer(self):
-                return -1 if self.pos >= len(hal.payload) else 1
-
-            def get_latest_raw_data(self):
-                data = np.frombuffer(hal.payload[self.pos:self.pos + hal.chunk], np.uint8)
-                self.pos += hal.chunk
-                return data
-
-        class Device:
-            def get_i_trigger_in(self):
-                return types.SimpleNamespace(enable=lambda ch: hal.enabled.append(ch) or True)
-
-            def get_i_ll_biases(self):
-                return types.SimpleNamespace(set=lambda k, v: hal.biases.__setitem__(k, v) or True)
-
-            def get_i_erc_module(self):
-                return types.SimpleNamespace(enable=lambda on: None, set_cd_event_rate=lambda r: setattr(hal, "erc", r))
-
-            def get_i_geometry(self):
-                return types.SimpleNamespace(get_width=lambda: 1280, get_height=lambda: 720)
-
-            def get_i_hw_identification(self):
-                return types.SimpleNamespace(get_serial=lambda: "00ca0009",
-                                             get_system_info=lambda: {"System Name": "EVK4"})
-
-            def get_i_events_stream(self):
-                return Stream()
-
-        self.DeviceDiscovery = types.SimpleNamespace(open=lambda serial: Device() if serial in ("", "00ca0009")
-                                                     else None)
+# --- Prophesee Metavision HAL ------------------------------------------------------------------------------
+def _stream_all(source: PropheseeEventSource, hal: FakeHal) -> list:
+    """Read a live stream until the fake has sent its payload, then close (as a recording's end does)."""
+    packets: list = []
+    reader = threading.Thread(target=lambda: packets.extend(source.packets()), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 20
+    while hal.stream.pos < len(hal.payload) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    source.close()
+    reader.join(5)
+    assert not reader.is_alive()
+    return packets
 
 
-def test_prophesee_backend_streams_raw_evt3_untouched(prophesee_dir, tmp_path):
+@pytest.mark.parametrize("version", OPENEB_VERSIONS)
+def test_prophesee_streams_a_real_recording_untouched_with_every_openeb(prophesee_dir, version, monkeypatch):
+    monkeypatch.setattr(drivers.prophesee, "ROTATE_BYTES", 50_000)  # several log files in one stream
     raw = prophesee_dir / "event_camera_codecs__evt3_trigger_1280x720.raw"
     header = drivers.read_raw_header(raw)
-    hal = _FakeHal(raw.read_bytes()[header.data_offset:], chunk=10_001)
-    source = PropheseeEventSource(biases={"bias_diff_on": 12}, erc_rate=20e6, hal=hal)
-    writer = SessionWriter(tmp_path / "evk4.mcap")
-    with source:
-        assert hal.enabled == [0] and hal.biases == {"bias_diff_on": 12} and hal.erc == 20_000_000
-        assert (source.info.serial, source.info.width, source.info.model) == ("00ca0009", 1280, "EVK4")
-        result = record(writer, None, source)
-    assert result.events.error is None
-    with SessionReader(tmp_path / "evk4.mcap") as s:
-        decoded = list(decode_packets(s.packets()))
+    hal = FakeHal(version, raw.read_bytes()[header.data_offset:], chunk=10_001)
+    before = set(glob.glob(os.path.join(tempfile.gettempdir(), "rig-prophesee-*")))
+    source = PropheseeEventSource(options=PropheseeOptions(biases={"bias_diff_on": 12}, erc_rate=20e6), hal=hal)
+    source.open()
+    assert hal.enabled == [0] and hal.biases["bias_diff_on"] == 12 and hal.erc_rate == 20_000_000
+    assert (source.info.serial, source.info.width, source.info.encoding) == ("00ca0009", 1280, EventEncoding.EVT3)
+    packets = _stream_all(source, hal)
+    assert b"".join(p.data for p in packets) == hal.payload and hal.wait_calls == 0
     want = drivers.read_events(raw)
+    decoded = list(decode_packets(packets))
     np.testing.assert_array_equal(np.concatenate([d.cd for d in decoded]), want.cd)
     np.testing.assert_array_equal(np.concatenate([d.triggers for d in decoded]), want.triggers)
+    assert set(glob.glob(os.path.join(tempfile.gettempdir(), "rig-prophesee-*"))) == before  # logs removed
+
+
+@pytest.mark.parametrize("version", OPENEB_VERSIONS)
+def test_prophesee_silent_camera_is_polled_and_close_ends_the_stream(version):
+    hal = FakeHal(version, silent=True)
+    source = PropheseeEventSource(hal=hal)
+    source.open()
+    packets: list = []
+    reader = threading.Thread(target=lambda: packets.extend(source.packets()), daemon=True)
+    reader.start()
+    time.sleep(0.2)
+    source.close()
+    reader.join(2)
+    assert not reader.is_alive() and packets == [] and hal.wait_calls == 0 and not hal.stream.started
+
+
+def test_prophesee_model_name_and_encoding_come_from_the_hal():
+    with PropheseeEventSource(hal=FakeHal("5.1", encoding="EVT21")) as source:
+        assert source.info.model == "Prophesee IMX636" and source.info.encoding == EventEncoding.EVT21
+        assert source.info.extra["hal Sensor Name"] == "IMX636" and "System Name" not in str(source.info.extra)
+    with pytest.raises(DeviceError, match="streams 'EVT4'; supported: evt2, evt21, evt3"):
+        PropheseeEventSource(hal=FakeHal("5.1", encoding="EVT4")).open()
+
+
+@pytest.mark.parametrize("options, problem", [
+    ({"biases": {"bias_dif_on": 10}}, "no bias 'bias_dif_on'; it has: bias_diff, bias_diff_off, bias_diff_on"),
+    ({"biases": {"bias_diff_on": 500}}, "bias_diff_on = 500 is outside its range -85..140"),
+    ({"erc_rate": 2e9}, "erc_rate = 2000000000 is outside the camera's range 0..1000000000 events/s"),
+])
+def test_prophesee_bias_and_erc_errors_name_the_setting_and_its_range(options, problem):
+    with pytest.raises(DeviceError, match=problem) as info:
+        PropheseeEventSource(options=PropheseeOptions(**options), hal=FakeHal("4.6")).open()
+    assert "\n" not in str(info.value)
 
 
 def test_prophesee_absent_camera_and_missing_hal():
     with pytest.raises(DeviceError, match="no Prophesee camera with serial 42"):
-        PropheseeEventSource("42", hal=_FakeHal(b"")).open()
+        PropheseeEventSource("42", hal=FakeHal("5.1")).open()
     with pytest.raises(DeviceError, match="OpenEB"):
         PropheseeEventSource()
 
@@ -227,69 +246,76 @@ def _descriptor(vid, pid, speed, bus=2, address=7):
 
 def test_usb_discovery_finds_boards_and_says_what_is_wrong():
     backend = _FakeUsbBackend([_descriptor(0x04B4, 0x00F5, 4), _descriptor(0x03FD, 0x5832, 3, address=9),
-                               _descriptor(0x8086, 0x1234, 4)])
-    boards = find_prophesee_boards(backend=backend, accessible=lambda bus, address: address == 7)
-    assert [b.model for b in boards] == ["EVK4", "EVK2"]
-    evk4, evk2 = boards
+                               _descriptor(0x04B4, 0x00F4, 0, address=11), _descriptor(0x8086, 0x1234, 4)])
+    boards = find_prophesee_boards(backend=backend, accessible=lambda bus, address: address in (7, 11))
+    assert [b.model for b in boards] == ["EVK4", "EVK2", "EVK3"]
+    evk4, evk2, evk3 = boards
     assert not any("USB 3 port" in p for p in evk4.problems) and not any("permission" in p for p in evk4.problems)
     assert any("USB 3 port" in p for p in evk2.problems) and any("udev" in p for p in evk2.problems)
     assert "bus 2 address 9" in evk2.describe() and "high speed" in evk2.describe()
+    # pyusb's SPEED_UNKNOWN (0): the OS did not say; not a slow link
+    assert not any("USB 3 port" in p for p in evk3.problems) and "unknown speed" in evk3.describe()
 
 
-# --- HID sync box, against a fake device that records the reports ----------------------------------------
-class _FakeMcp2221:
-    def __init__(self, fail_status=0, present=True):
-        self.written, self.fail_status, self.present = [], fail_status, present
-        self.gpio = [0x00, 0x00, 0x00, 0x00]
-
-    def open(self, vid, pid):
-        if not self.present or (vid, pid) != (0x04D8, 0x00DD):
-            raise OSError("open failed")
-
-    def write(self, data):
-        assert len(data) == 65 and data[0] == 0
-        self.written.append(bytes(data[1:]))
-        return len(data)
-
-    def read(self, n, timeout_ms=0):
-        cmd = self.written[-1]
-        reply = bytearray(64)
-        reply[0], reply[1] = cmd[0], self.fail_status
-        if cmd[0] == 0x61:
-            reply[22:26] = bytes([0x01, 0x02, 0x03, 0x00])  # GP0 dedicated, GP1/GP2 alternate, GP3 GPIO
-        return list(reply)
-
-    def close(self):
-        pass
-
-
-def _hid(device):
-    return types.SimpleNamespace(device=lambda: device, enumerate=lambda vid, pid: [{"path": b"/dev/hidraw3"}])
-
-
-def test_sync_box_sends_the_datasheet_commands():
-    dev = _FakeMcp2221()
-    with SyncBox(pin=0, hid_module=_hid(dev)) as box:
+# --- HID sync box (MCP2221A) -----------------------------------------------------------------------------
+def test_sync_box_drives_its_pin_without_touching_the_others():
+    dev = FakeMcp2221(gp=(0x08, 0x02, 0x08, 0x10))  # GP0 a GPIO input; GP3 a GPIO output driven high
+    with SyncBox(pin=0, hid_module=fake_hidapi(dev)) as box:
         box.pulse(width_ms=1)
-    get_sram, set_sram, high, low = dev.written
-    assert get_sram[0] == 0x61
-    assert set_sram[0] == 0x60 and set_sram[7] == 0x80 and list(set_sram[8:12]) == [0x00, 0x02, 0x03, 0x00]
-    assert high[0] == 0x50 and (high[2], high[3]) == (1, 1) and (low[2], low[3]) == (1, 0)
-    assert not any(high[6:18]) and len(box.host_times_ns) == 2
+    assert [c[0] for c in dev.written] == [0x50, 0x50, 0x50]  # SET GPIO only: no SRAM read, no SRAM write
+    setup, high, low = dev.written
+    assert (setup[2], setup[3], setup[4], setup[5]) == (1, 0, 1, 0)  # GP0: value low, direction output
+    assert (high[2], high[3]) == (1, 1) and (low[2], low[3]) == (1, 0) and not any(high[6:18])
+    assert dev.gp == [0x00, 0x02, 0x08, 0x10] and len(box.host_times_ns) == 2
 
 
-def test_sync_box_errors_are_actionable():
+def test_sync_box_makes_its_pin_a_gpio_from_the_settings_it_keeps():
+    dev = FakeMcp2221(gp=(0x01, 0x02, 0x08, 0x00))  # GP0 in its dedicated function
+    with SyncBox(pin=0, hid_module=fake_hidapi(dev), gp_settings=(0x08, 0x02, 0x08, 0x00)):
+        pass
+    assert [c[0] for c in dev.written] == [0x50, 0x60, 0x50] and 0x61 not in [c[0] for c in dev.written]
+    assert dev.written[1][7] == 0x80 and list(dev.written[1][8:12]) == [0x00, 0x02, 0x08, 0x00]
+
+
+def test_sync_box_errors_are_actionable(monkeypatch):
     with pytest.raises(DeviceError, match="udev rule"):
-        SyncBox(hid_module=_hid(_FakeMcp2221(present=False))).open()
+        SyncBox(hid_module=fake_hidapi(FakeMcp2221(present=False))).open()
     with pytest.raises(DeviceError, match="status 0x01"):
-        SyncBox(hid_module=_hid(_FakeMcp2221(fail_status=1))).open()
+        SyncBox(hid_module=fake_hidapi(FakeMcp2221(fail_status=1))).open()
+    with pytest.raises(DeviceError, match="no reply to command 0x50 within 1000 ms"):
+        SyncBox(hid_module=fake_hidapi(FakeMcp2221(silent=True))).open()
     with pytest.raises(ValueError, match="pin"):
-        SyncBox(pin=4, hid_module=_hid(_FakeMcp2221()))
+        SyncBox(pin=4, hid_module=fake_hidapi(FakeMcp2221()))
+    monkeypatch.setitem(sys.modules, "hid", fake_pyhidapi())  # PyPI's `hid` shadowing hidapi's module
+    with pytest.raises(DeviceError, match="PyPI package 'hid'.*pip uninstall hid"):
+        SyncBox()
 
 
+# --- rig devices ------------------------------------------------------------------------------------------
 def test_devices_command_lists_every_kind(capsys):
     from rig.cli import main
 
     assert main(["devices", "--cti", str(Path(_tlsimu()))]) == 0
     out = capsys.readouterr().out
     assert "TLSimu" in out and "prophesee:" in out and "sync_box:" in out
+
+
+def test_devices_does_not_hang_on_a_silent_sdk(monkeypatch):
+    from rig.devices import list_devices
+
+    class SilentSystem:
+        @property
+        def device_infos(self):
+            time.sleep(30)  # a GigE discovery that never comes back
+            return []
+
+    pkg = types.ModuleType("arena_api")
+    pkg.system = types.ModuleType("arena_api.system")
+    pkg.system.system = SilentSystem()
+    monkeypatch.setitem(sys.modules, "arena_api", pkg)
+    monkeypatch.setitem(sys.modules, "arena_api.system", pkg.system)
+    start = time.monotonic()
+    found = list_devices(cti="/nonexistent.cti", timeout_s=0.5)
+    assert time.monotonic() - start < 3
+    assert found["lucid"]["status"] == "no answer" and "did not answer within 0.5 s" in found["lucid"]["missing"][0]
+    assert found["prophesee"]["status"] != "no answer" and found["sync_box"]["status"] != "no answer"

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE
-from drivers.interface import Backend, DeviceInfo, EventPacket, ReadoutDirection, RSFrame
+from drivers.interface import Backend, DeviceInfo, EventEncoding, EventPacket, ReadoutDirection, RSFrame
 from drivers.sim.clock import ClockModel, SyncConfig, trigger_edges
 from drivers.sim.event_camera import EventCameraConfig, EventSimulator, beam_splitter_homography
 from drivers.sim.rs_camera import RSCameraConfig, render_rs_image, to_sensor_counts
@@ -24,7 +24,7 @@ from drivers.sim.scene import Scene
 from drivers.sim.scenes import make_scene
 from drivers.stream_encoder import StreamEncoder
 
-__all__ = ["SceneConfig", "SimConfig", "SimEventSource", "SimFrameSource", "SimRig"]
+__all__ = ["SceneConfig", "SimConfig", "SimEventSource", "SimFrameSource", "SimRig", "open_sim_source"]
 
 _FIRST_FRAME_S = 0.005  # true time of the first frame's exposure start
 
@@ -222,7 +222,8 @@ class SimRig:
             tr = triggers[(triggers["t"] >= t_lo) & (triggers["t"] < t_hi)]
             data = encoder.encode(cd, tr)
             host = clock.host_ns(float(clock.tau_from_ev(t_hi))) + int(rng.integers(0, 500_000))
-            yield EventPacket(data=data, seq=seq, width=ev.width, height=ev.height, host_time_ns=host)
+            yield EventPacket(data=data, seq=seq, width=ev.width, height=ev.height, host_time_ns=host,
+                              encoding=EventEncoding.EVT3)
 
 
 def _trigger_array(edges: np.ndarray | None, channel: int) -> np.ndarray:
@@ -259,8 +260,20 @@ class SimEventSource(Backend):
         self.duration_s = duration_s
         ev = rig.config.events
         self.info = DeviceInfo(model="SimEVK4", serial=f"sim-ev-{rig.config.seed}", width=ev.width, height=ev.height,
-                               backend="sim")
+                               backend="sim", encoding=EventEncoding.EVT3)
 
     def packets(self) -> Iterator[EventPacket]:
         self._start_pass("packets")
         return self.rig.event_packets(self.duration_s)
+
+
+def open_sim_source(arg: str | None, role: str, options: None, context) -> SimFrameSource | SimEventSource:
+    """The registry's `sim` backend (`drivers.backends`): both roles of one run share one `SimRig`."""
+    from drivers.backends import BackendError
+
+    if context.duration_s is None:
+        raise BackendError("the simulated rig needs a duration (seconds to simulate)")
+    rig = context.shared.get("sim_rig")
+    if rig is None:
+        rig = context.shared["sim_rig"] = SimRig(context.sim_config or SimConfig())
+    return (SimFrameSource if role == "rs" else SimEventSource)(rig, context.duration_s)

@@ -1,7 +1,7 @@
 """`rig record` and `rig simulate`: capture a session from camera backends into one MCAP file.
 
-Backends: `sim` (the simulated rig, configured by the scene options or `--config rig.toml`),
-`replay:FILE` (a recorded session), and the live `lucid`, `genicam`, `prophesee` backends.
+Backends are opened by spec through `drivers.backends` (sim, replay:FILE, lucid, genicam,
+prophesee), which also validates rig.toml; this module parses the command line and calls it.
 """
 
 from __future__ import annotations
@@ -9,10 +9,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-import tomllib
 from pathlib import Path
 
+from drivers.backends import OpenContext, Role, known_specs, load_rig_config, open_source, sim_tables
 from drivers.errors import RigError
+
+__all__ = ["add_parsers", "load_rig_config", "run_record", "run_simulate", "sim_config_from_args"]
 
 SCENE_HELP = """scenes:
   pan        textured plane: translation, rotation, zoom, hand shake (RS skew; training data)
@@ -29,9 +31,11 @@ textures: dead_leaves (procedural), checker, and the photographs bundled with sc
 --config takes a TOML file with optional tables [scene], [rs], [events], [clock], [sync] and a
 top-level seed, whose keys are the fields of drivers.sim's SceneConfig, RSCameraConfig,
 EventCameraConfig, ClockModel and SyncConfig; options given on the command line win. For live
-cameras: [lucid] pixel_format, exposure_us, gain_db, fps, ptp, exposure_active_line, line_time_us;
-[genicam] serial, exposure_us, line_time_us, max_frames; [prophesee] erc_rate and a [prophesee.biases]
-table (bias_diff_on = 10, ...)."""
+cameras: [lucid] pixel_format, exposure_us, gain_db, fps, ptp, ptp_timeout_s, exposure_active_line,
+line_time_us; [genicam] serial, pixel_format, exposure_us, gain_db, fps, exposure_active_line, ptp,
+ptp_timeout_s, line_time_us, max_frames; [prophesee] erc_rate and a [prophesee.biases] table
+(bias_diff_on = 10, ...): the fields of drivers.lucid.LucidOptions, drivers.genicam.GenTLOptions and
+drivers.prophesee.PropheseeOptions."""
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -64,51 +68,14 @@ def add_sim_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-triggers", action="store_true", help="ExposureActive not wired to Trigger In")
 
 
-_LIVE_TABLES = ("lucid", "genicam", "prophesee")
-
-
-def load_rig_config(path: Path) -> dict:
-    """A rig.toml: camera tables ([lucid], [genicam], [prophesee]) and the simulated rig's, validated.
-
-    Raises:
-        RigError: unreadable, not TOML, or a setting of the wrong name, type or range (one line).
-    """
-    from drivers.sim import SimConfig
-
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as error:
-        raise RigError(f"{path}: cannot read: {error.strerror}") from None
-    except UnicodeDecodeError:
-        raise RigError(f"{path}: not a text file") from None
-    except tomllib.TOMLDecodeError as error:
-        raise RigError(f"{path}: not valid TOML: {str(error).splitlines()[0]}") from None
-    for table in _LIVE_TABLES:
-        if table in data and not isinstance(data[table], dict):
-            raise RigError(f"{path}: [{table}] must be a table of settings")
-    try:
-        SimConfig.from_dict({k: v for k, v in data.items() if k not in _LIVE_TABLES})
-    except (TypeError, ValueError) as error:
-        raise RigError(f"{path}: {error}") from None
-    return data
-
-
 def _read_config(args: argparse.Namespace) -> dict:
     return {} if args.config is None else load_rig_config(args.config)
-
-
-def _live_options(args: argparse.Namespace, table: str, allowed: tuple[str, ...]) -> dict:
-    options = dict(_read_config(args).get(table, {}))
-    unknown = set(options) - set(allowed)
-    if unknown:
-        raise RigError(f"{args.config}: [{table}] has unknown key(s) {sorted(unknown)}; known: {', '.join(allowed)}")
-    return options
 
 
 def sim_config_from_args(args: argparse.Namespace):
     from drivers.sim import SimConfig
 
-    data = {k: v for k, v in _read_config(args).items() if k not in _LIVE_TABLES}
+    data = sim_tables(_read_config(args))
     try:
         config = SimConfig.from_dict(data)
     except (TypeError, ValueError) as error:
@@ -153,8 +120,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     sim.set_defaults(run=run_simulate)
 
     rec = sub.add_parser("record", help="record an RS camera and an event camera into one session",
-                         epilog="backends: sim | replay:FILE | lucid[:SERIAL] | genicam[:CTI] | prophesee[:SERIAL]\n\n"
-                         + SCENE_HELP, formatter_class=fmt)
+                         epilog=f"backends: {known_specs()}\n\n" + SCENE_HELP, formatter_class=fmt)
     rec.add_argument("--rs", required=True, help="RS camera backend")
     rec.add_argument("--ev", required=True, help="event camera backend")
     rec.add_argument("--duration", type=float, required=True, help="seconds to record")
@@ -193,37 +159,11 @@ def run_simulate(args: argparse.Namespace) -> int:
     return _finish(result)
 
 
-def _open_backend(spec: str, role: str, args: argparse.Namespace, rig_cache: dict):
-    kind, _, arg = spec.partition(":")
-    if kind == "sim":
-        from drivers.sim import SimEventSource, SimFrameSource, SimRig
-
-        rig = rig_cache.setdefault("rig", SimRig(sim_config_from_args(args)))
-        return (SimFrameSource if role == "rs" else SimEventSource)(rig, args.duration)
-    if kind == "replay":
-        from drivers.replay import ReplayEventSource, ReplayFrameSource
-
-        if not arg:
-            raise RigError("replay needs a file: --rs replay:session.mcap")
-        return (ReplayFrameSource if role == "rs" else ReplayEventSource)(arg)
-    if kind == "lucid" and role == "rs":
-        from drivers.lucid import LucidFrameSource
-
-        return LucidFrameSource(arg or None, **_live_options(args, "lucid", (
-            "pixel_format", "exposure_us", "gain_db", "fps", "ptp", "exposure_active_line", "line_time_us")))
-    if kind == "genicam" and role == "rs":
-        from drivers.lucid import GenTLFrameSource
-
-        return GenTLFrameSource(arg or None, **_live_options(args, "genicam", ("serial", "exposure_us",
-                                                                              "line_time_us", "max_frames")))
-    if kind == "prophesee" and role == "ev":
-        from drivers.prophesee import PropheseeEventSource
-
-        return PropheseeEventSource(arg or None, **_live_options(args, "prophesee", ("biases", "erc_rate")))
-    if kind in ("lucid", "genicam", "prophesee"):
-        raise RigError(f"{kind} is {'an RS' if kind != 'prophesee' else 'an event'} camera backend: use it with "
-                       f"--{'rs' if kind != 'prophesee' else 'ev'}")
-    raise RigError(f"unknown backend {spec!r}; use sim, replay:FILE, lucid, genicam or prophesee")
+def _open_backend(spec: str, role: Role, args: argparse.Namespace, context: OpenContext):
+    config = _read_config(args)
+    if spec.partition(":")[0] == "sim" and context.sim_config is None:
+        context.sim_config = sim_config_from_args(args)
+    return open_source(spec, role, config=config, where=str(args.config), context=context)
 
 
 def _sync_box(args: argparse.Namespace):
@@ -241,35 +181,34 @@ def run_record(args: argparse.Namespace) -> int:
     from rig.recorder import record
     from rig.simulate import device_metadata, truth_images
 
-    cache: dict = {}
-    frames = _open_backend(args.rs, "rs", args, cache)
-    events = _open_backend(args.ev, "ev", args, cache)
+    context = OpenContext(duration_s=args.duration)
+    frames = _open_backend(args.rs, Role.RS, args, context)
+    events = _open_backend(args.ev, Role.EVENTS, args, context)
+    rig = context.shared.get("sim_rig")
     simulated = args.rs == "sim" and args.ev == "sim"
     box = _sync_box(args)  # before any file is created: an absent box is an error, not an empty session
     with frames, events:  # open first: live backends learn their model, serial and size on opening
         writer = SessionWriter(args.out, compression=args.compression)
         rig_record = {"kind": "simulated" if simulated else "recorded", "rs_backend": args.rs,
                       "ev_backend": args.ev}
-        if "rig" in cache:
-            rig_record["config"] = cache["rig"].config.to_dict()
+        if rig is not None:
+            rig_record["config"] = rig.config.to_dict()
         writer.add_metadata("rig", rig_record)
         writer.add_metadata("devices", device_metadata(frames, events))
         truth = None
         if simulated:
-            rig = cache["rig"]
             writer.add_metadata("truth", {"note": "ground truth of a simulated rig", **rig.truth(),
                                           "sim_config": rig.config.to_dict(),
                                           "truth_per_frame": args.truth_per_frame})
             truth = truth_images(rig, args.duration, args.truth_per_frame) if args.truth_per_frame > 0 else None
-        live = any(s.info.backend not in ("sim", "replay") for s in (frames, events))
-        marks: list[tuple[str, int]] = []
-        try:
+        live = frames.info.live or events.info.live
+        try:  # the recorder stores the box's markers in the session (/sync/markers)
             result = record(writer, frames, events, duration_s=args.duration if live else None, truth=truth,
-                            progress=_progress, markers=(lambda what: marks.append((what, box.pulse())))
-                            if box else None)
+                            progress=_progress, markers=(lambda what: box.pulse()) if box else None)
         finally:
             if box:
                 box.close()
-        if marks:
-            print("sync box markers (host ns): " + ", ".join(f"{what} {t}" for what, t in marks))
+        if result.markers:
+            print("sync box markers (host ns): " + ", ".join(f"{m['label']} {m['host_time_ns']}"
+                                                             for m in result.markers))
     return _finish(result)

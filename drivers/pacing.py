@@ -1,0 +1,72 @@
+"""Real-time pacing over any source: items come no faster than their host receive times allow.
+
+A recorded session or a file-backed source then behaves like a live camera (for recorder tests
+and benchmarks); `factor` 2.0 plays twice as fast. Live sources are already paced by their device.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Iterator
+from typing import TypeVar
+
+from drivers.interface import EventPacket, RSFrame
+
+__all__ = ["PacedSource", "paced"]
+
+T = TypeVar("T")
+
+
+def paced(items: Iterable[T], time_ns: Callable[[T], int], factor: float) -> Iterator[T]:
+    """Yield items no faster than their timestamps allow, sped up by `factor`."""
+    if not factor > 0:
+        raise ValueError(f"pacing factor must be positive, not {factor}")
+    start_wall = None
+    start_item = 0
+    for item in items:
+        t = time_ns(item)
+        if start_wall is None:
+            start_wall, start_item = time.monotonic(), t
+        delay = (t - start_item) / 1e9 / factor - (time.monotonic() - start_wall)
+        if delay > 0:
+            time.sleep(delay)
+        yield item
+
+
+class PacedSource:
+    """Wraps a frame or event source; `frames()` / `packets()` keyed on `host_time_ns`.
+
+    Opening, closing and `info` go to the wrapped source, so it stays a backend of the interface.
+    """
+
+    def __init__(self, source, factor: float = 1.0) -> None:
+        if not factor > 0:
+            raise ValueError(f"pacing factor must be positive, not {factor}")
+        self.source, self.factor = source, factor
+
+    @property
+    def info(self):  # noqa: ANN201 - the wrapped source's DeviceInfo
+        return self.source.info
+
+    def open(self) -> None:
+        self.source.open()
+
+    def close(self) -> None:
+        self.source.close()
+
+    def __enter__(self) -> PacedSource:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def frames(self) -> Iterator[RSFrame]:
+        return paced(self.source.frames(), _host_time, self.factor)
+
+    def packets(self) -> Iterator[EventPacket]:
+        return paced(self.source.packets(), _host_time, self.factor)
+
+
+def _host_time(item: RSFrame | EventPacket) -> int:
+    return item.host_time_ns
