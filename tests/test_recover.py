@@ -232,3 +232,17 @@ def test_a_damaged_ros2_bag_recovers_its_intact_chunks(ros2_bag, tmp_path, where
     # message of a touched chunk may come back altered; nothing else may.
     original = {m for _, _, ms in chunks for m in ms}
     assert all(m in original or m[:3] in touched for m in got)
+
+
+def test_a_zeroed_chunk_header_is_damage_not_an_empty_chunk(session, tmp_path):
+    # Found by the property above: zeroed size, CRC and compression fields parsed as an empty,
+    # uncompressed chunk (the rest taken as padding), so its messages vanished with nothing reported.
+    path, chunks = session
+    data = bytearray(path.read_bytes())
+    a = chunks[1][0]
+    data[a + 6:a + 50] = bytes(44)
+    bad, fixed = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
+    bad.write_bytes(bytes(data))
+    report = recover_session(bad, fixed)
+    assert report.chunks_kept == len(chunks) - 1 and report.damage[0].start == a
+    assert report.lost == _count(chunks[1][2])

@@ -354,6 +354,9 @@ class _Salvage:
             raise _Bad(f"{Opcode(opcode).name.lower()} record runs past the end of the file")
         body = buf[pos + 9:pos + 9 + length]
         record = _read_body(opcode, body)
+        if isinstance(record, Chunk) and record._parsed_bytes != length:
+            # A chunk's fields fill its record exactly; a damaged size field must not make it look short.
+            raise _Bad("chunk fields do not fill the chunk record")
         if checked and isinstance(record, Chunk):
             return opcode, length, _chunk_records(record)
         if checked and isinstance(record, Attachment) and zlib.crc32(body[:-4]) != int.from_bytes(body[-4:], "little"):
