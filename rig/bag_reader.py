@@ -229,4 +229,7 @@ def _file_error(file: Path, error: Exception, where: str = "") -> BagError:
         return BagError(f"{file}: cannot read: {os_error.strerror}")
     # A file that starts as a bag does and still fails is damaged (a recording cut short, a partial copy).
     kind = "truncated or corrupt" if head.startswith(_MAGICS) else "not a ROS 2 bag file (MCAP or sqlite3)"
-    return BagError(f"{file}: {kind}{where} ({detail})")
+    # `rig recover` salvages the complete chunks of any ROS 2 MCAP file, a bag's included.
+    mcap = head.startswith(_MAGICS[0])
+    hint = f"; `rig recover {file} --out fixed.mcap` salvages its complete chunks" if mcap else ""
+    return BagError(f"{file}: {kind}{where} ({detail}){hint}")
