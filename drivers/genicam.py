@@ -25,8 +25,8 @@ import numpy as np
 from drivers.errors import DeviceError
 from drivers.interface import Backend, DeviceInfo, ReadoutDirection, RSFrame
 
-__all__ = ["CameraSettings", "GenTLFrameSource", "GenTLOptions", "NodeMap", "SetupReport", "configure_camera",
-           "find_gentl_producers", "gentl_devices", "open_genicam_source"]
+__all__ = ["CameraSettings", "GenTLFrameSource", "GenTLOptions", "NodeMap", "SetupReport", "check_settings",
+           "configure_camera", "find_gentl_producers", "gentl_devices", "open_genicam_source"]
 
 PIXEL_FORMATS = {"Mono8": ("mono8", 8), "Mono12": ("mono16", 12), "Mono16": ("mono16", 16),
                  "BayerRG8": ("bayer_rggb8", 8), "BayerRG12": ("bayer_rggb16", 12),
@@ -131,6 +131,16 @@ class CameraSettings:
     exposure_active_line: str | None = None  # None: the first line that can output
     ptp: bool = False
     ptp_timeout_s: float = 10.0
+
+
+def check_settings(options: CameraSettings, *positive: str) -> None:
+    """Ranges a rig.toml can get wrong, as ValueErrors naming the key."""
+    for name in ("exposure_us", "fps", *positive):
+        value = getattr(options, name)
+        if value is not None and not value > 0:
+            raise ValueError(f"{name} must be positive")
+    if options.ptp_timeout_s < 0:
+        raise ValueError("ptp_timeout_s must not be negative")
 
 
 @dataclass
@@ -339,31 +349,16 @@ def gentl_devices(producers: list[str]) -> list[str]:
 
 
 @dataclass(frozen=True)
-class GenTLOptions:
-    """rig.toml [genicam]."""
+class GenTLOptions(CameraSettings):
+    """rig.toml [genicam]: the camera settings, and which camera, its line time, a frame limit."""
 
-    serial: str | None = None
-    pixel_format: str | None = None
-    exposure_us: float | None = None
-    gain_db: float | None = None
-    fps: float | None = None
-    exposure_active_line: str | None = None
     ptp: bool = True
-    ptp_timeout_s: float = 10.0
+    serial: str | None = None
     line_time_us: float | None = None
     max_frames: int | None = None
 
     def __post_init__(self) -> None:
-        _check_positive(self, "exposure_us", "fps", "line_time_us", "max_frames")
-        if self.ptp_timeout_s < 0:
-            raise ValueError("ptp_timeout_s must not be negative")
-
-
-def _check_positive(options: object, *names: str) -> None:
-    for name in names:
-        value = getattr(options, name)
-        if value is not None and not value > 0:
-            raise ValueError(f"{name} must be positive")
+        check_settings(self, "line_time_us", "max_frames")
 
 
 class GenTLFrameSource(Backend):
@@ -395,9 +390,7 @@ class GenTLFrameSource(Backend):
         nodes = HarvesterNodeMap(self._ia.remote_device.node_map, who=f"GenICam camera {d.model}")
         o = self.options
         try:
-            report = configure_camera(nodes, CameraSettings(
-                pixel_format=o.pixel_format, exposure_us=o.exposure_us, gain_db=o.gain_db, fps=o.fps,
-                exposure_active_line=o.exposure_active_line, ptp=o.ptp, ptp_timeout_s=o.ptp_timeout_s), strict=False)
+            report = configure_camera(nodes, o, strict=False)
         except DeviceError:
             self.close()
             raise

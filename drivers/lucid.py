@@ -20,7 +20,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.errors import DeviceError
-from drivers.genicam import PIXEL_FORMATS, CameraSettings, NodeMap, configure_camera, line_time_and_source, rs_frame
+from drivers.genicam import (
+    PIXEL_FORMATS,
+    CameraSettings,
+    NodeMap,
+    check_settings,
+    configure_camera,
+    line_time_and_source,
+    rs_frame,
+)
 from drivers.interface import Backend, DeviceInfo, RSFrame
 
 __all__ = ["ArenaNodeMap", "LucidFrameSource", "LucidOptions", "buffer_address", "open_lucid_source"]
@@ -31,25 +39,19 @@ ARENA_HINT = ("the LUCID Arena SDK Python package (arena_api) is not installed: 
 
 
 @dataclass(frozen=True)
-class LucidOptions:
-    """rig.toml [lucid]."""
+class LucidOptions(CameraSettings):
+    """rig.toml [lucid]: the camera settings (with LUCID defaults) and the line time."""
 
     pixel_format: str = "BayerRG8"
     exposure_us: float = 5000.0
     gain_db: float = 0.0
     fps: float = 20.0
-    ptp: bool = True
-    ptp_timeout_s: float = 10.0
     exposure_active_line: str = "Line1"
+    ptp: bool = True
     line_time_us: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("exposure_us", "fps", "line_time_us"):
-            value = getattr(self, name)
-            if value is not None and not value > 0:
-                raise ValueError(f"{name} must be positive")
-        if self.ptp_timeout_s < 0:
-            raise ValueError("ptp_timeout_s must not be negative")
+        check_settings(self, "line_time_us")
         if self.pixel_format not in PIXEL_FORMATS:
             raise ValueError(f"pixel_format {self.pixel_format!r} is not one of {', '.join(PIXEL_FORMATS)}")
 
@@ -120,9 +122,7 @@ class LucidFrameSource(Backend):
         o = self.options
         nodes = ArenaNodeMap(self._device.nodemap, who=f"LUCID {infos[0].get('model', 'camera')}")
         try:
-            report = configure_camera(nodes, CameraSettings(
-                pixel_format=o.pixel_format, exposure_us=o.exposure_us, gain_db=o.gain_db, fps=o.fps,
-                exposure_active_line=o.exposure_active_line, ptp=o.ptp, ptp_timeout_s=o.ptp_timeout_s), strict=True)
+            report = configure_camera(nodes, o, strict=True)
             stream = ArenaNodeMap(self._device.tl_stream_nodemap, who=nodes.who + " stream")
             stream.set("StreamBufferHandlingMode", "OldestFirst")  # keep every frame; the recorder counts drops
             stream.set("StreamAutoNegotiatePacketSize", True)

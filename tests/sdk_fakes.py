@@ -23,6 +23,7 @@ import time
 import types
 
 import numpy as np
+import pytest
 
 OPENEB_VERSIONS = ("4.4", "4.6", "5.1")
 IMX636_BIASES = {"bias_diff": (0, 0, 0), "bias_diff_off": (0, -35, 190), "bias_diff_on": (0, -85, 140),
@@ -498,3 +499,13 @@ def fake_pyhidapi() -> types.ModuleType:
     module.Device = type("Device", (), {})
     module.enumerate = lambda vid=0, pid=0: []
     return module
+
+
+# --- GenTL: the real TLSimu producer ---------------------------------------------------------------------
+def tlsimu_producer() -> str:
+    """genicam 1.5.0's simulated GenTL producer (skips where this genicam has none)."""
+    genicam = pytest.importorskip("genicam", reason="genicam (GenTL producer TLSimu) is not installed")
+    path = os.path.join(os.path.dirname(genicam.__file__), "TLSimu.cti")
+    if not os.path.isfile(path):
+        pytest.skip(f"this genicam release ships no TLSimu.cti ({path}); genicam==1.5.0 does")
+    return path

@@ -8,7 +8,6 @@ backends import. Every registered backend and role must have a variant here.
 from __future__ import annotations
 
 import itertools
-import os
 import sys
 import threading
 import time
@@ -19,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sdk_fakes import OPENEB_VERSIONS, FakeArenaDevice, FakeHal, fake_arena
+from sdk_fakes import OPENEB_VERSIONS, FakeArenaDevice, FakeHal, fake_arena, tlsimu_producer
 
 from drivers.backends import BACKENDS, OpenContext, Role, open_source
 from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE
@@ -63,14 +62,6 @@ def session(tmp_path_factory) -> Path:
     return path
 
 
-def _tlsimu() -> str:
-    genicam = pytest.importorskip("genicam", reason="genicam (GenTL producer TLSimu) is not installed")
-    path = os.path.join(os.path.dirname(genicam.__file__), "TLSimu.cti")
-    if not os.path.isfile(path):
-        pytest.skip(f"this genicam release ships no TLSimu.cti ({path}); genicam==1.5.0 does")
-    return path
-
-
 VARIANTS = (["sim-rs", "sim-ev", "replay-rs", "replay-ev", "genicam-tlsimu", "lucid-arena-2.0.1", "lucid-arena-1.0"]
             + [f"prophesee-openeb-{v}-{enc}" for v in OPENEB_VERSIONS for enc in ("EVT3", "EVT2")])
 
@@ -84,7 +75,7 @@ def _variant(name: str, monkeypatch, session: Path) -> Variant:
         return Variant(name, "replay", role, f"replay:{session}", {},
                        EventEncoding.EVT3 if role is Role.EVENTS else None)
     if name == "genicam-tlsimu":
-        return Variant(name, "genicam", Role.RS, f"genicam:{_tlsimu()}",
+        return Variant(name, "genicam", Role.RS, f"genicam:{tlsimu_producer()}",
                        {"genicam": {"max_frames": 6, "ptp_timeout_s": 0.1}})
     if name.startswith("lucid"):
         pkg = fake_arena(FakeArenaDevice(name.rsplit("-", 1)[1], n_frames=6))

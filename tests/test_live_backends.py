@@ -24,6 +24,7 @@ from sdk_fakes import (
     fake_arena,
     fake_hidapi,
     fake_pyhidapi,
+    tlsimu_producer,
 )
 
 import drivers
@@ -40,17 +41,9 @@ from drivers.syncbox import SyncBox
 from rig.recorder import record
 
 
-def _tlsimu() -> str:
-    genicam = pytest.importorskip("genicam", reason="genicam (GenTL producer TLSimu) is not installed")
-    path = os.path.join(os.path.dirname(genicam.__file__), "TLSimu.cti")
-    if not os.path.isfile(path):
-        pytest.skip(f"this genicam release ships no TLSimu.cti ({path}); genicam==1.5.0 does")
-    return path
-
-
 # --- GenTL through harvesters ---------------------------------------------------------------------------
 def test_gentl_route_records_from_the_tlsimu_producer_and_says_what_it_could_not_set(tmp_path):
-    source = GenTLFrameSource(_tlsimu(), GenTLOptions(max_frames=12, line_time_us=15.0, exposure_us=900.0,
+    source = GenTLFrameSource(tlsimu_producer(), GenTLOptions(max_frames=12, line_time_us=15.0, exposure_us=900.0,
                                                       ptp_timeout_s=0.1))
     writer = SessionWriter(tmp_path / "gentl.mcap")
     with pytest.warns(UserWarning, match="not configured") as caught:
@@ -295,7 +288,7 @@ def test_sync_box_errors_are_actionable(monkeypatch):
 def test_devices_command_lists_every_kind(capsys):
     from rig.cli import main
 
-    assert main(["devices", "--cti", str(Path(_tlsimu()))]) == 0
+    assert main(["devices", "--cti", str(Path(tlsimu_producer()))]) == 0
     out = capsys.readouterr().out
     assert "TLSimu" in out and "prophesee:" in out and "sync_box:" in out
 
