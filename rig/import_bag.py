@@ -9,7 +9,7 @@ packet's first buffer. evt3 bytes are kept as they are; evt2 / evt21 (little-end
 OpenEB delivers them) are decoded and re-encoded to EVT 3.0, the session's encoding. Other
 encodings (libcaer, libcaer_cmp, mono, trigger) are refused, naming the encoding.
 
-Frames: `sensor_msgs/msg/Image` (mono8, mono16, bayer_*8/16, rgb8, bgr8) and
+Frames: `sensor_msgs/msg/Image` (mono8, mono16, bayer_*8/16, rgb8, bgr8, rgba8, bgra8) and
 `sensor_msgs/msg/CompressedImage` (jpeg/png, as image_transport writes them). A frame's timing
 is not in those messages: exposure and line time come from a CSV, flags or rig.toml, and the
 header stamp marks the exposure start, middle or end (`FrameTiming.stamp`).
@@ -48,8 +48,9 @@ READOUT_TYPE = messages.READOUT_TYPE
 STAMPS = ("start", "middle", "end")
 
 _EVENT_ENCODINGS = {"evt3": "EVT3", "evt2": "EVT2", "evt21": "EVT21"}
-_ALIASES = {"8UC1": "mono8", "16UC1": "mono16", "bgr8": "rgb8"}
-_RAW_ENCODINGS = ("mono8", "mono16", "rgb8", "bgr8", "8UC1", "16UC1")
+_ALIASES = {"8UC1": "mono8", "16UC1": "mono16", "bgr8": "rgb8", "rgba8": "rgb8", "bgra8": "rgb8"}
+_RAW_ENCODINGS = ("mono8", "mono16", "rgb8", "bgr8", "rgba8", "bgra8", "8UC1", "16UC1")
+_RGB_ORDER = {"bgr8": [2, 1, 0], "rgba8": [0, 1, 2], "bgra8": [2, 1, 0]}  # channels to keep, as R, G, B
 
 
 class BagImportError(RigError):
@@ -88,7 +89,13 @@ class FrameTiming:
 def _raw_image(msg) -> tuple[np.ndarray, str]:
     encoding = msg.encoding
     if not (encoding in _RAW_ENCODINGS or encoding.startswith("bayer_")):
-        raise ValueError(f"image encoding {encoding!r} is not supported (mono8, mono16, bayer_*8/16, rgb8, bgr8)")
+        raise ValueError(f"image encoding {encoding!r} is not supported (mono8, mono16, bayer_*8/16, rgb8, bgr8, "
+                         "rgba8, bgra8)")
+    if encoding in ("rgba8", "bgra8"):
+        # Four bytes a pixel: read the rows (step may pad them), then keep the colour channels.
+        row = msg.width * 4
+        raw = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.step)[:, :row]
+        return np.ascontiguousarray(raw.reshape(msg.height, msg.width, 4)[..., _RGB_ORDER[encoding]]), "rgb8"
     as_read = "rgb8" if encoding == "bgr8" else _ALIASES.get(encoding, encoding)
     image = messages.image_from_message(SimpleNamespace(
         encoding=as_read, height=msg.height, width=msg.width, step=msg.step, data=msg.data,
@@ -96,7 +103,7 @@ def _raw_image(msg) -> tuple[np.ndarray, str]:
     if image.dtype.byteorder == ">":
         image = image.astype("<u2")
     if encoding == "bgr8":
-        image = np.ascontiguousarray(image[..., ::-1])
+        image = np.ascontiguousarray(image[..., _RGB_ORDER[encoding]])
     return image, _ALIASES.get(encoding, encoding)
 
 

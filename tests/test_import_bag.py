@@ -192,6 +192,8 @@ def _frames_bag(tmp_path, kinds: dict, n=4, size=(40, 30), stamp0=1_700_000_000_
         for k in range(n):
             if enc.startswith(("rgb8", "bgr8")):
                 img = rng.integers(0, 256, (size[1], size[0], 3), np.uint8)
+            elif enc == "bgra8":
+                img = rng.integers(0, 256, (size[1], size[0], 4), np.uint8)
             elif "16" in enc.split(";")[0]:
                 img = rng.integers(0, 4096, (size[1], size[0]), np.uint16)
             else:
@@ -211,6 +213,7 @@ def _frames_bag(tmp_path, kinds: dict, n=4, size=(40, 30), stamp0=1_700_000_000_
 @pytest.mark.parametrize("msgtype, encoding, fmt", [
     (IMAGE, "mono8", "mono8"), (IMAGE, "mono16", "mono16"), (IMAGE, "bayer_rggb8", "bayer_rggb8"),
     (IMAGE, "bayer_gbrg16", "bayer_gbrg16"), (IMAGE, "rgb8", "rgb8"), (IMAGE, "bgr8", "rgb8"),
+    (IMAGE, "bgra8", "rgb8"), (IMAGE, "16UC1", "mono16"),
     (COMPRESSED, "mono8; png compressed mono8", "mono8"), (COMPRESSED, "rgb8; png compressed bgr8", "rgb8"),
     (COMPRESSED, "bayer_rggb8; png compressed bayer_rggb8", "bayer_rggb8"),
 ])
@@ -224,11 +227,14 @@ def test_image_topics_become_frames(tmp_path, msgtype, encoding, fmt):
         frames = list(s.frames())
     assert len(frames) == 4 and {f.pixel_format for f in frames} == {fmt}
     for f, img, (log_ns, msg) in zip(frames, truth["/camera/image_raw"], topics["/camera/image_raw"][1], strict=True):
-        want = img[..., ::-1] if encoding == "bgr8" else img
+        want = {"bgr8": img[..., ::-1], "bgra8": img[..., 2::-1]}.get(encoding, img)
         np.testing.assert_array_equal(f.image, want)
         assert f.exposure_start_ns == messages.stamp_ns(msg.header.stamp) and f.host_time_ns == log_ns
         assert f.exposure_ns == 2_000_000 and f.line_time_ns == 12_500
     assert frames[0].bit_depth == (16 if "16" in encoding.split(";")[0] else 8)
+    assert main(["import", "--bag", str(bag), "--exposure-us", "2000", "--bit-depth", "12", "--out", str(out)]) == 0
+    with SessionReader(out) as s:
+        assert next(s.frames()).bit_depth == (12 if frames[0].image.dtype == np.uint16 else 8)
 
 
 @pytest.mark.parametrize("stamp, shift_ns", [("start", 0), ("middle", (29 * 12_500 + 2_000_000) // 2),
