@@ -10,6 +10,7 @@ extra quality costs in time. `--device cuda` times a GPU where there is one.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import resource
 import subprocess
@@ -31,16 +32,15 @@ def run_case(name: str, device: str, targets: int, repeats: int) -> dict:
 
     width, height, tile = CASES[name]
     image, events, timing = timing_frame(width, height)
-    line_us, exposure_us = timing.line_time_us, timing.exposure_us
     times = np.linspace(0, timing.window_us, targets)
     unroller = Unroller.load(device=device)
-    unroller.correct(image[:64, :64], events[(events["x"] < 64) & (events["y"] < 64)], t0_us=0, line_time_us=line_us,
-                     exposure_us=exposure_us, target_times_us=times[:1])  # warm-up outside the timing
+    corner = dataclasses.replace(timing, height=64)
+    unroller.correct(image[:64, :64], events[(events["x"] < 64) & (events["y"] < 64)], corner,
+                     times[:1])  # warm-up outside the timing
     best = best_physics = float("inf")
     for _ in range(repeats):
         start = time.perf_counter()
-        unroller.correct(image, events, t0_us=0, line_time_us=line_us, exposure_us=exposure_us,
-                         target_times_us=times, tile=tile)
+        unroller.correct(image, events, timing, times, tile=tile)
         best = min(best, time.perf_counter() - start)
         start = time.perf_counter()
         physics_unroll(image, events, timing, times)

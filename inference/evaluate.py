@@ -18,13 +18,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F  # noqa: N812
 from skimage.metrics import structural_similarity
 
 from inference.dataset import write_split
 from inference.physics import physics_unroll
 from inference.representations import RSTiming
-from inference.train import load_samples, sample_tensors
+from inference.scoring import psnr
+from inference.train import load_samples
 from inference.unroller import BUNDLED_MODEL, Unroller
 
 __all__ = ["METHODS", "evaluate_samples", "psnr", "time_per_frame", "timing_frame", "write_card"]
@@ -33,33 +33,21 @@ METHODS = ("rs", "physics", "flow", "synthesis", "full")
 HELD_OUT = {"test-clean": 60, "test-noisy": 60}
 
 
-def psnr(image: np.ndarray, truth: np.ndarray) -> float:
-    """Peak signal-to-noise ratio in dB, both in [0, 1]."""
-    mse = float(np.mean((np.asarray(image, np.float64) - np.asarray(truth, np.float64)) ** 2))
-    return float(10 * np.log10(1.0 / max(mse, 1e-12)))
-
-
-def _model_outputs(module, sample, k: int, multiple: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    rs, stack, row_stack, split, tmap, integral, target, _ = sample_tensors(sample, k)
-    h, w = rs.shape[2:]
-    pad = [0, (-w) % multiple, 0, (-h) % multiple]
-    rs, stack, row_stack, split, tmap, integral = (F.pad(x, pad, mode="replicate")
-                                                   for x in (rs, stack, row_stack, split, tmap, integral))
-    with torch.no_grad():
-        base, memory = module.prepare(rs, stack, row_stack)
-        full, flow, syn = module.at_time(base, memory, split, tmap, integral, target)
-    return tuple(x[0, 0, :h, :w].numpy() for x in (full, flow, syn))
-
-
 def evaluate_samples(unroller: Unroller, samples) -> dict:
-    """{method: {"psnr": mean dB, "ssim": mean}} over every target time of every sample, plus "frames"."""
+    """{method: {"psnr": mean dB, "ssim": mean}} over every target time of every sample, plus "frames".
+
+    The model is scored through `Unroller.correct_branches`, the code `rig correct` runs (its inputs,
+    padding, tiling and uint8 output), with the branches' own outputs alongside the full model's.
+    """
     scores = {m: {"psnr": [], "ssim": []} for m in METHODS}
     for sample in samples:
         physics = physics_unroll(sample.rs, sample.events, sample.timing, sample.targets_us,
                                  contrast=sample.contrast)
+        rs = np.rint(sample.rs * 255).astype(np.uint8)  # the samples' RS frames are 8-bit images scaled to [0, 1]
+        made = unroller.correct_branches(rs, sample.events, sample.timing, sample.targets_us)
         for k, truth in enumerate(sample.truth):
-            full, flow, syn = _model_outputs(unroller.module, sample, k, unroller.multiple)
-            for method, image in zip(METHODS, (sample.rs, physics[k], flow, syn, full), strict=True):
+            outputs = (made["flow"][k] / 255.0, made["synthesis"][k] / 255.0, made["full"][k] / 255.0)
+            for method, image in zip(METHODS, (sample.rs, physics[k], *outputs), strict=True):
                 image = np.clip(image, 0, 1)
                 scores[method]["psnr"].append(psnr(image, truth))
                 scores[method]["ssim"].append(float(structural_similarity(image, truth, data_range=1.0)))
@@ -90,8 +78,7 @@ def time_per_frame(unroller: Unroller, *, size: tuple[int, int] = (640, 360), ta
     best = float("inf")
     for _ in range(repeats):
         start = time.perf_counter()
-        unroller.correct(image, events, t0_us=0, line_time_us=timing.line_time_us, exposure_us=timing.exposure_us,
-                         target_times_us=times)
+        unroller.correct(image, events, timing, times)
         best = min(best, time.perf_counter() - start)
     return 1000 * best / targets
 

@@ -19,11 +19,11 @@ import numpy as np
 import torch
 
 from inference.dataset import Sample, crop_sample
+from inference.features import as_tensor, network_inputs
 from inference.network import EvUnroll, EvUnrollConfig
-from inference.physics import signed_event_sum
-from inference.representations import RSTiming, row_aligned_stack, split_stack, time_map, voxel_stack
+from inference.representations import RSTiming
 
-__all__ = ["STAGES", "TrainConfig", "load_samples", "make_batch", "train"]
+__all__ = ["STAGES", "TrainConfig", "load_samples", "make_batch", "sample_tensors", "train"]
 
 STAGES = ("flow", "synthesis", "refine", "joint")
 _TRAINS = {"flow": ("deblur", "flow_net", "flow_refine"), "synthesis": ("deblur", "encoder", "lstm_forward",
@@ -59,20 +59,17 @@ def load_samples(folder: Path) -> list[Sample]:
     return samples
 
 
-def sample_tensors(sample: Sample, target_index: int) -> tuple[torch.Tensor, ...]:
-    """Network inputs and truth for one sample and one of its target times, each (1, C, H, W)."""
-    w = sample.rs.shape[1]
-    t = sample.timing
-    target = float(sample.targets_us[target_index])
-    as_t = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32))[None]  # noqa: E731
-    return (as_t(sample.rs[None]), as_t(voxel_stack(sample.events, t, w)), as_t(row_aligned_stack(sample.events, t, w)),
-            as_t(split_stack(sample.events, t, w, target)), as_t(time_map(t, w, target)),
-            as_t(signed_event_sum(sample.events, t, w, target)[None]),
-            torch.tensor([(target - t.t0_us) / t.window_us], dtype=torch.float32),
-            as_t(sample.truth[target_index][None]))
+def sample_tensors(sample: Sample, target_index: int, *, bins: int = EvUnrollConfig.bins) -> tuple[torch.Tensor, ...]:
+    """Network inputs (built as `Unroller` builds them) and truth for one target time, each (1, C, H, W)."""
+    inputs = network_inputs(sample.rs[None], sample.events, sample.timing, [sample.targets_us[target_index]], bins=bins)
+    target = inputs.targets[0]
+    return (as_tensor(inputs.image), as_tensor(inputs.stack), as_tensor(inputs.row_stack), as_tensor(target.split),
+            as_tensor(target.time_map), as_tensor(target.integral), torch.tensor([target.t_norm], dtype=torch.float32),
+            as_tensor(sample.truth[target_index][None]))
 
 
-def make_batch(samples: list[Sample], rng: np.random.Generator, size: int, crop: int) -> tuple[torch.Tensor, ...]:
+def make_batch(samples: list[Sample], rng: np.random.Generator, size: int, crop: int, *,
+               bins: int = EvUnrollConfig.bins) -> tuple[torch.Tensor, ...]:
     """Random `crop`-wide strips of full height, randomly mirrored.
 
     Full height keeps every target time inside the strip's readout window (a shorter crop has a
@@ -83,7 +80,7 @@ def make_batch(samples: list[Sample], rng: np.random.Generator, size: int, crop:
         s = samples[int(rng.integers(len(samples)))]
         h, w = s.rs.shape
         c = crop_sample(s, int(rng.integers(0, w - crop + 1)), 0, crop, h, flip=bool(rng.integers(2)))
-        items.append(sample_tensors(c, int(rng.integers(len(c.targets_us)))))
+        items.append(sample_tensors(c, int(rng.integers(len(c.targets_us))), bins=bins))
     return tuple(torch.cat(parts) for parts in zip(*items, strict=True))
 
 
@@ -167,7 +164,7 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
             rng = np.random.default_rng([config.seed, state["stage"], state["step"]])  # resumable batches
             for group in optimiser.param_groups:  # linear decay to a tenth within each stage
                 group["lr"] = base_lr * (1.0 - 0.9 * state["step"] / max(steps, 1))
-            loss = stage_loss(model, stage, make_batch(samples, rng, config.batch, config.crop))
+            loss = stage_loss(model, stage, make_batch(samples, rng, config.batch, config.crop, bins=model.bins))
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()

@@ -2,7 +2,7 @@
 
     from inference import Unroller
     u = Unroller.load()                      # bundled model; Unroller.load(path) for another
-    frames = u.correct(rs_image, events, t0_us=..., line_time_us=..., exposure_us=..., target_times_us=[...])
+    frames = u.correct(rs_image, events, RSTiming(t0_us, line_time_us, exposure_us, height), target_times_us)
 
 `rs_image` is HxW or HxWx3 uint8; `events` use the CD dtype, already in RS pixels and on the RS clock
 (`calib.Calibration.map_events`); one uint8 image per target time comes back, same shape as the
@@ -19,15 +19,16 @@ from pathlib import Path
 import numpy as np
 
 from inference.errors import ModelError
+from inference.features import NetworkInputs, as_tensor, network_inputs
 from inference.network import MODEL_FORMAT
-from inference.physics import signed_event_sum
-from inference.representations import RSTiming, row_aligned_stack, split_stack, time_map, voxel_stack
+from inference.representations import RSTiming
 
-__all__ = ["BUNDLED_MODEL", "Unroller", "tile_grid"]
+__all__ = ["BRANCHES", "BUNDLED_MODEL", "Unroller", "tile_grid"]
 
 BUNDLED_MODEL = Path(__file__).parent / "models" / "evunroll-small.pt"
 DEFAULT_TILE = 1024  # px: about 1 GB of activations for the small model on CPU; 640x360 runs whole
 DEFAULT_OVERLAP = 64  # px of overlap between tiles, blended linearly
+BRANCHES = ("full", "flow", "synthesis")  # what the network's at_time returns, in its order
 
 
 class Unroller:
@@ -70,26 +71,38 @@ class Unroller:
         module.eval()
         return cls(module, device=device, source=str(path))
 
-    def correct(self, rs_image: np.ndarray, events: np.ndarray, *, t0_us: float, line_time_us: float,
-                exposure_us: float, target_times_us, tile: int | None = DEFAULT_TILE,
-                overlap: int = DEFAULT_OVERLAP) -> list[np.ndarray]:
+    def correct(self, rs_image: np.ndarray, events: np.ndarray, timing: RSTiming, target_times_us, *,
+                tile: int | None = DEFAULT_TILE, overlap: int = DEFAULT_OVERLAP) -> list[np.ndarray]:
         """One uint8 GS image per target time (RS-clock microseconds), same shape as `rs_image`.
 
+        `timing` is the frame's readout (`RSTiming(t0_us, line_time_us, exposure_us, height)`).
         Images larger than `tile` run in overlapping tiles blended at the seams, so memory stays
         bounded at any resolution. Each tile keeps its rows' true times and the whole frame's
         window, so it sees exactly the inputs an untiled run would; only the receptive field at
         the tile's edge differs, which the overlap hides. `tile=None` runs the frame in one piece.
         """
+        return self._run(rs_image, events, timing, target_times_us, (tile, overlap), ("full",))["full"]
+
+    def correct_branches(self, rs_image: np.ndarray, events: np.ndarray, timing: RSTiming, target_times_us, *,
+                         tile: int | None = DEFAULT_TILE, overlap: int = DEFAULT_OVERLAP) -> dict[str, list]:
+        """`correct`, also returning what the flow and synthesis branches make on their own (for evaluation)."""
+        return self._run(rs_image, events, timing, target_times_us, (tile, overlap), BRANCHES)
+
+    def _run(self, rs_image: np.ndarray, events: np.ndarray, timing: RSTiming, target_times_us,
+             tiling: tuple[int | None, int], branches: tuple[str, ...]) -> dict[str, list[np.ndarray]]:
         if rs_image.dtype != np.uint8 or rs_image.ndim not in (2, 3):
             raise ValueError("Unroller.correct: rs_image must be HxW or HxWx3 uint8")
         h, w = rs_image.shape[:2]
-        timing = RSTiming(float(t0_us), float(line_time_us), float(exposure_us), h)
+        if timing.height != h:
+            raise ValueError(f"Unroller.correct: the image has {h} rows but its timing {timing.height}")
+        tile, overlap = tiling
         window = (timing.t0_us, timing.t0_us + timing.window_us)
         targets = [float(t) for t in np.atleast_1d(target_times_us)]
         image = rs_image.astype(np.float32) / 255.0
         planes = image[None] if image.ndim == 2 else np.moveaxis(image, -1, 0)  # (C, H, W)
         events = events[(events["x"] < w) & (events["y"] < h)]
-        out = np.zeros((len(targets), planes.shape[0], h, w), np.float32)
+        keep = [BRANCHES.index(b) for b in branches]
+        out = np.zeros((len(keep), len(targets), planes.shape[0], h, w), np.float32)
         weight = np.zeros((h, w), np.float32)
         for y0, y1, x0, x1 in tile_grid(h, w, tile, overlap):
             inside = (events["x"] >= x0) & (events["x"] < x1) & (events["y"] >= y0) & (events["y"] < y1)
@@ -97,54 +110,51 @@ class Unroller:
             ev["x"] -= x0
             ev["y"] -= y0
             part_timing = dataclasses.replace(timing, t0_us=timing.t0_us + y0 * timing.line_time_us, height=y1 - y0)
-            part = self._correct_region(planes[:, y0:y1, x0:x1], ev, part_timing, window, targets)
+            inputs = network_inputs(planes[:, y0:y1, x0:x1], ev, part_timing, targets, bins=self.bins, window=window)
+            part = self._correct_region(inputs, keep)
             feather = _feather(y1 - y0, y0 > 0, y1 < h, overlap)[:, None] * _feather(x1 - x0, x0 > 0, x1 < w,
                                                                                      overlap)[None, :]
-            out[:, :, y0:y1, x0:x1] += part * feather
+            out[..., y0:y1, x0:x1] += part * feather
             weight[y0:y1, x0:x1] += feather
         out /= weight
-        frames = []
-        for arr in out:
-            arr = arr[0] if rs_image.ndim == 2 else np.moveaxis(arr, 0, -1)
-            frames.append(np.rint(np.clip(arr, 0, 1) * 255).astype(np.uint8))
-        return frames
+        return {name: [_to_u8(arr, rs_image.ndim) for arr in out[k]] for k, name in enumerate(branches)}
 
-    def _correct_region(self, planes: np.ndarray, events: np.ndarray, timing: RSTiming, window: tuple[float, float],
-                        targets: list[float]) -> np.ndarray:
-        """(K, C, h, w) float outputs for one region; the per-frame work is shared by the target times."""
+    def _correct_region(self, inputs: NetworkInputs, keep: list[int]) -> np.ndarray:
+        """(branches kept, K, C, h, w) float outputs for one region; target times share the per-frame work."""
         import torch
 
+        planes = inputs.image
         h, w = planes.shape[1:]
-        ph, pw = (-h) % self.multiple, (-w) % self.multiple
 
         def tensor(a: np.ndarray) -> torch.Tensor:
-            a = np.pad(a, ((0, 0), (0, ph), (0, pw)), mode="edge")
-            return torch.from_numpy(np.ascontiguousarray(a, np.float32))[None].to(self.device)
+            return as_tensor(a, multiple=self.multiple, device=self.device)
 
         if self.channels == 3:  # a colour model takes all planes (a mono image as three equal ones)
             runs = [planes if planes.shape[0] == 3 else np.repeat(planes, 3, axis=0)]
         else:  # a mono model corrects each colour plane on its own
             runs = [p[None] for p in planes]
-        span = window[1] - window[0]
         with torch.no_grad():
-            stack = tensor(voxel_stack(events, timing, w, bins=self.bins, start_us=window[0], end_us=window[1]))
-            row_stack = tensor(row_aligned_stack(events, timing, w, bins=self.bins))
-            per_target = [(tensor(split_stack(events, timing, w, target, bins=self.bins // 2, window=window)),
-                           tensor(time_map(timing, w, target, window=window)),
-                           tensor(signed_event_sum(events, timing, w, target)[None]),
-                           torch.tensor([(target - window[0]) / span], dtype=torch.float32, device=self.device))
-                          for target in targets]
-            outputs = np.zeros((len(targets), planes.shape[0], h, w), np.float32)
+            stack, row_stack = tensor(inputs.stack), tensor(inputs.row_stack)
+            per_target = [(tensor(t.split), tensor(t.time_map), tensor(t.integral),
+                           torch.tensor([t.t_norm], dtype=torch.float32, device=self.device)) for t in inputs.targets]
+            outputs = np.zeros((len(keep), len(per_target), planes.shape[0], h, w), np.float32)
             for c, plane in enumerate(runs):
                 base, memory = self.module.prepare(tensor(plane), stack, row_stack)
                 for k, (split, tmap, integral, t_norm) in enumerate(per_target):
-                    out, _, _ = self.module.at_time(base, memory, split, tmap, integral, t_norm)
-                    result = out[0, :, :h, :w].cpu().numpy()
-                    if self.channels == 3:
-                        outputs[k] = result if planes.shape[0] == 3 else result.mean(0, keepdims=True)
-                    else:
-                        outputs[k, c] = result[0]
+                    made = self.module.at_time(base, memory, split, tmap, integral, t_norm)
+                    for b, branch in enumerate(keep):
+                        result = made[branch][0, :, :h, :w].cpu().numpy()
+                        if self.channels == 3:
+                            outputs[b, k] = result if planes.shape[0] == 3 else result.mean(0, keepdims=True)
+                        else:
+                            outputs[b, k, c] = result[0]
         return outputs
+
+
+def _to_u8(planes: np.ndarray, ndim: int) -> np.ndarray:
+    """(C, H, W) float -> HxW or HxWx3 uint8, as the input was."""
+    arr = planes[0] if ndim == 2 else np.moveaxis(planes, 0, -1)
+    return np.rint(np.clip(arr, 0, 1) * 255).astype(np.uint8)
 
 
 def tile_grid(height: int, width: int, tile: int | None, overlap: int) -> list[tuple[int, int, int, int]]:

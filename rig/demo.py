@@ -2,11 +2,14 @@
 
 1. record a calibration session (ChArUco board blinking on a monitor, then an LED) on a simulated rig;
 2. calibrate the rig from it (time sync from triggers, line time from the LED, homography from the board);
-3. record a scene session on the same rig (camera motion, objects crossing and occluding the view);
-4. correct the scene with the bundled model, and score it against the simulator's ground truth.
+3. record a scene session on the same rig, in colour: a fast pan along a street of buildings with a
+   spinning fan in front (the `city` scene), where rolling shutter visibly leans and bends things;
+4. correct the scene with the bundled model, score it against the simulator's ground truth, and
+   make the report page.
 
 Writes DIR/calibration.mcap, DIR/scene.mcap, DIR/calib.json (+ plots), DIR/corrected/ (PNGs, gs.mp4,
-corrected.mcap, correction.rrd), DIR/side_by_side.png (RS | corrected | truth) and DIR/report.json.
+corrected.mcap, correction.rrd), DIR/comparison.mp4 and DIR/side_by_side.png (RS | corrected | truth,
+zoom, error maps), DIR/index.html (everything on one self-contained page) and DIR/report.json.
 """
 
 from __future__ import annotations
@@ -18,18 +21,23 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from drivers.sim import RSCameraConfig, SceneConfig, SimConfig, SimRig
 
-__all__ = ["DEMO_RIG", "calibration_errors", "run_demo"]
+__all__ = ["CALIBRATION_RIG", "DEMO_RIG", "calibration_errors", "run_demo"]
 
 # The simulated rig: a 640x360 RS camera at 20 fps (14.4 ms readout) and a slightly wider-angle,
 # mirrored, rotated event sensor on a drifting clock (the defaults of `drivers.sim`).
 DEMO_RIG = SimConfig(seed=7)
 CALIBRATION_SECONDS = 7.0
-SCENE_SECONDS = 0.5
+# The calibration session's rig: the demo rig with a short exposure (sharp board, LED bands).
+CALIBRATION_RIG = dataclasses.replace(DEMO_RIG, scene=SceneConfig(name="calibration"),
+                                      rs=dataclasses.replace(RSCameraConfig(), exposure_ns=150_000))
+SCENE_SECONDS = 0.3
+# The scene: colour (so three planes to correct: a shorter scene keeps the demo's time), a pan fast
+# enough that the buildings' verticals lean by about 13 px over the 14.4 ms readout.
+SCENE = SceneConfig(name="city", speed=900.0, color=True)
 
 
 def calibration_errors(calibration, rig: SimRig) -> dict:
@@ -40,24 +48,13 @@ def calibration_errors(calibration, rig: SimRig) -> dict:
     q = rig.event_from_rs @ p
     back = calibration.homography_event_to_rs @ (q / q[2])
     rms = float(np.sqrt(np.mean(np.sum((back[:2] / back[2] - p[:2]) ** 2, axis=0))))
-    clock = rig.config.clock
+    truth = rig.config.clock.event_to_rs
     errors = []
     for rs_us in (0.0, 1e6, 5e6):  # across the span of the sessions
-        event_us = clock.ev_at_rs_zero + clock.ev_per_rs * rs_us * 1000
-        errors.append(abs(float(calibration.event_time_to_rs_us(event_us)) - rs_us))
+        errors.append(abs(float(calibration.clock.rs_us(truth.event_us(rs_us))) - rs_us))
     true_line_us = rig.config.rs.line_time_ns / 1000
     return {"homography_rms_px": round(rms, 4), "sync_offset_error_us": round(max(errors), 3),
             "line_time_error_pct": round(100 * abs(calibration.line_time_us - true_line_us) / true_line_us, 4)}
-
-
-def _side_by_side(rs: np.ndarray, corrected: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    truth_u8 = np.rint(np.clip(truth, 0, 1) * 255).astype(np.uint8)
-    gap = np.full((rs.shape[0], 8), 255, np.uint8)
-    panel = np.hstack([rs, gap, corrected, gap, truth_u8])
-    label = np.zeros((28, panel.shape[1]), np.uint8)
-    for text, x in (("RS input", 8), ("corrected (EvUnroll)", rs.shape[1] + 16), ("GS truth", 2 * rs.shape[1] + 24)):
-        cv2.putText(label, text, (x, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, 255, 1, cv2.LINE_AA)
-    return np.vstack([label, panel])
 
 
 def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None = None, times: int = 8,
@@ -65,9 +62,9 @@ def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None
     from calib import calibrate as cal
     from calib import plots
     from calib.calibration import load as load_calibration
-    from drivers.session.reader import SessionReader
-    from inference.pipeline import TargetTimes, correct_session
+    from inference.pipeline import TargetTimes, correct_session, plan_correction
     from inference.unroller import Unroller
+    from rig.report import build_report
     from rig.simulate import simulate_session
 
     out = Path(out)
@@ -76,8 +73,7 @@ def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None
     timings = {}
     start = time.perf_counter()
 
-    calibration_rig = dataclasses.replace(DEMO_RIG, scene=SceneConfig(name="calibration"),
-                                          rs=dataclasses.replace(RSCameraConfig(), exposure_ns=150_000))
+    calibration_rig = CALIBRATION_RIG
     log(f"1/4 recording a {CALIBRATION_SECONDS:.0f} s calibration session (board, then LED) ...")
     simulate_session(out / "calibration.mcap", calibration_rig, CALIBRATION_SECONDS, truth_per_frame=0)
     timings["record_calibration_s"] = round(time.perf_counter() - start, 2)
@@ -85,48 +81,43 @@ def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None
     log("2/4 calibrating the rig: time sync, line time, homography ...")
     t = time.perf_counter()
     data = cal.load_session_data(out / "calibration.mcap")
-    sync = cal.calibrate_sync(data)
-    line = cal.calibrate_line_time(data, sync)
-    homography, _ = cal.calibrate_homography(data, sync)
-    cal.update_calibration(out / "calib.json", data, sync=sync, line=line, homography=homography)
-    plots.plot_sync(sync, out / "calib.sync.png")
-    plots.plot_line_time(line, out / "calib.line_time.png")
-    plots.plot_homography(homography, data.rs_size, out / "calib.homography.png")
+    result = cal.calibrate_rig(data)  # what `rig calibrate all` does
+    for warning in result.warnings:
+        log(f"    warning: {warning}")
+    result.save(out / "calib.json", data)
+    plots.plot_calibration(result, data.rs_size, out / "calib.json")
     calibration = load_calibration(out / "calib.json")
     errors = calibration_errors(calibration, SimRig(calibration_rig))
     timings["calibrate_s"] = round(time.perf_counter() - t, 2)
     log(f"    homography {errors['homography_rms_px']:.3f} px RMS, clock offset "
         f"{errors['sync_offset_error_us']:.2f} us, line time {errors['line_time_error_pct']:.3f}% from the truth")
 
-    scene_rig = dataclasses.replace(DEMO_RIG, scene=SceneConfig(name="objects", speed=700.0))
-    log(f"3/4 recording a {SCENE_SECONDS} s scene session (camera motion, occluding objects) ...")
+    scene_rig = dataclasses.replace(DEMO_RIG, scene=SCENE, rs=dataclasses.replace(DEMO_RIG.rs, pixel_format="rgb8"))
+    log(f"3/4 recording a {SCENE_SECONDS} s colour scene session (a fast pan along a street, a spinning fan) ...")
     t = time.perf_counter()
     simulate_session(out / "scene.mcap", scene_rig, SCENE_SECONDS, truth_per_frame=times)
     timings["record_scene_s"] = round(time.perf_counter() - t, 2)
 
     log(f"4/4 correcting every RS frame into {times} GS frames with the bundled EvUnroll model ...")
     t = time.perf_counter()
-    report = correct_session(out / "scene.mcap", out / "calib.json", out / "corrected", times=TargetTimes(count=times),
-                             model=model)
+    plan = plan_correction(out / "scene.mcap", out / "calib.json", times=TargetTimes(count=times))
+    report = correct_session(plan, Unroller.load(model), out / "corrected")
     timings["correct_s"] = round(time.perf_counter() - t, 2)
 
-    # One frame side by side: the middle target time of the middle frame.
-    middle = report["per_frame"][len(report["per_frame"]) // 2]
-    k = times // 2
-    with SessionReader(out / "scene.mcap") as session:
-        frame = next(f for i, f in enumerate(session.frames()) if i == middle["frame"])
-        truth = min(session.truth_images(), key=lambda item: abs(item[0] - middle["targets_us"][k] * 1000))[1]
-    corrected = cv2.imread(str(Path(report["outputs"]["png"]) / f"frame{middle['frame']:06d}_gs{k:02d}.png"),
-                           cv2.IMREAD_GRAYSCALE)
-    side = out / "side_by_side.png"
-    cv2.imwrite(str(side), _side_by_side(frame.image, corrected, truth))
+    log("    the comparison video and the report page ...")
+    t = time.perf_counter()
+    page = build_report(out / "scene.mcap", out / "calib.json", report, out / "index.html",
+                        title="hybrid-rig demo: a simulated rig, calibrated, recorded and corrected",
+                        extra={"demo timings (s)": json.dumps(timings)}, still_name="side_by_side.png")
+    timings["report_s"] = round(time.perf_counter() - t, 2)
 
     timings["total_s"] = round(time.perf_counter() - start, 2)
     summary = {key: report[key] for key in ("psnr_rs", "psnr_corrected", "ssim_rs", "ssim_corrected")}
     summary.update(errors)
     summary.update({"frames": report["frames"], "gs_frames": report["gs_frames"],
                     "gs_frames_per_s": report["gs_frames_per_s"], "timings": timings,
-                    "outputs": {**report["outputs"], "side_by_side": str(side), "calibration": str(out / "calib.json"),
-                                "correction_report": report["report"]}})
+                    "outputs": {**report["outputs"], "side_by_side": page["comparison_still"],
+                                "comparison_video": page["comparison_video"], "report_page": page["html"],
+                                "calibration": str(out / "calib.json"), "correction_report": report["report"]}})
     (out / "report.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary

@@ -33,8 +33,7 @@ def test_bundled_model_beats_the_rs_input_on_held_out_samples(split):
         sample = make_sample(random_config(first + 900 + k, textures=textures, noisy=noisy))
         rs = np.rint(sample.rs * 255).astype(np.uint8)
         t = sample.timing
-        frames = unroller.correct(rs, sample.events, t0_us=t.t0_us, line_time_us=t.line_time_us,
-                                  exposure_us=t.exposure_us, target_times_us=sample.targets_us)
+        frames = unroller.correct(rs, sample.events, t, sample.targets_us)
         for frame, truth in zip(frames, sample.truth, strict=True):
             gains.append(psnr(frame / 255.0, truth) - psnr(sample.rs, truth))
     print(f"\n{split}: bundled model gains {np.mean(gains):+.2f} dB PSNR over the RS input "
@@ -50,11 +49,9 @@ def test_tiled_run_matches_the_whole_frame():
     _, _, textures, _ = SPLITS["test-clean"]
     sample = make_sample(random_config(2_000_950, textures=textures, size=(320, 192)))
     rs = np.rint(sample.rs * 255).astype(np.uint8)
-    t = sample.timing
-    kwargs = dict(t0_us=t.t0_us, line_time_us=t.line_time_us, exposure_us=t.exposure_us,
-                  target_times_us=sample.targets_us[:1])
-    whole = unroller.correct(rs, sample.events, tile=None, **kwargs)[0]
-    tiled = unroller.correct(rs, sample.events, tile=128, overlap=DEFAULT_OVERLAP, **kwargs)[0]
+    whole = unroller.correct(rs, sample.events, sample.timing, sample.targets_us[:1], tile=None)[0]
+    tiled = unroller.correct(rs, sample.events, sample.timing, sample.targets_us[:1], tile=128,
+                             overlap=DEFAULT_OVERLAP)[0]
     diff = np.abs(whole.astype(int) - tiled.astype(int))
     print(f"\ntiled (128 px, overlap {DEFAULT_OVERLAP}) vs whole: mean {diff.mean():.3f} DN, max {diff.max()} DN")
     assert diff.mean() < 0.2 and diff.max() <= 3

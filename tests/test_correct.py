@@ -16,12 +16,20 @@ from drivers.interface import decode_packets
 from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig
 from inference.dataset import true_calibration
 from inference.errors import ModelError
-from inference.pipeline import TargetTimes, correct_session
+from inference.pipeline import RunSettings, TargetTimes, correct_session, plan_correction
+from inference.sinks import OUTPUT_KINDS
+from inference.unroller import Unroller
 from rig.cli import main
 from rig.simulate import simulate_session
 
 RIG = SimConfig(rs=RSCameraConfig(width=96, height=64, fps=40, line_time_ns=100_000, exposure_ns=1_000_000),
                 events=EventCameraConfig(width=100, height=70), scene=SceneConfig(name="objects", speed=300), seed=3)
+
+
+def _correct(session, calib, out, *, times, model, frames=slice(None), outputs=OUTPUT_KINDS) -> dict:
+    """plan -> correct, as `rig correct` composes them for one session in-process."""
+    plan = plan_correction(session, calib, times=times, frames=frames)
+    return correct_session(plan, Unroller.load(model), out, RunSettings(outputs=outputs))
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +43,7 @@ def scene(tmp_path_factory):
 def test_outputs_and_report(scene, tiny_model_path, tmp_path):
     session, calib = scene
     out = tmp_path / "out"
-    report = correct_session(session, calib, out, times=TargetTimes(count=3), model=tiny_model_path)
+    report = _correct(session, calib, out, times=TargetTimes(count=3), model=tiny_model_path)
     frames = report["frames"]
     assert frames >= 3 and report["gs_frames"] == 3 * frames and not report["skipped_frames"]
     assert len(list((out / "frames").glob("*.png"))) == 3 * frames
@@ -88,7 +96,7 @@ def _refused(tmp_path, calib_change, error, match, scene, model):
     bad = save(calib_change(calibration), tmp_path / "bad.json")
     out = tmp_path / "out"
     with pytest.raises(error, match=match):
-        correct_session(session, bad, out, times=TargetTimes(count=2), model=model)
+        _correct(session, bad, out, times=TargetTimes(count=2), model=model)
     assert not out.exists()  # refused before any output was written
 
 
@@ -143,7 +151,7 @@ def test_a_session_without_triggers_is_synced_from_its_content(tiny_model_path, 
     stale = save(dataclasses.replace(calibration, clock_offset_us=calibration.clock_offset_us + 60e6),
                  tmp_path / "stale.json")
     with pytest.warns(UserWarning, match="synced from its own content"):
-        report = correct_session(tmp_path / "untriggered.mcap", stale, tmp_path / "out", times=TargetTimes(count=2),
+        report = _correct(tmp_path / "untriggered.mcap", stale, tmp_path / "out", times=TargetTimes(count=2),
                                  model=tiny_model_path, outputs=("png",))
     assert report["clock"]["source"].startswith("session content") and not report["skipped_frames"]
     t_event = float(calibration.rs_time_to_event_us(1.2e6))
@@ -159,7 +167,7 @@ def test_a_session_with_triggers_is_synced_from_its_own(scene, tiny_model_path, 
     stale = save(dataclasses.replace(calibration, clock_offset_us=calibration.clock_offset_us + 60e6),
                  tmp_path / "stale.json")
     with pytest.warns(UserWarning, match="synced from its own trigger edges"):
-        report = correct_session(session, stale, tmp_path / "out", times=TargetTimes(count=2), model=tiny_model_path,
+        report = _correct(session, stale, tmp_path / "out", times=TargetTimes(count=2), model=tiny_model_path,
                                  outputs=("png",))
     assert report["clock"]["source"] == "session triggers" and not report["skipped_frames"]
     t_event = float(calibration.rs_time_to_event_us(1.05e6))  # an event time inside the session
@@ -217,7 +225,7 @@ def test_correct_a_capture_made_by_other_programs(tmp_path):
 
 def test_frame_selection_and_fractions(scene, tiny_model_path, tmp_path):
     session, calib = scene
-    report = correct_session(session, calib, tmp_path / "out", times=TargetTimes.parse("0,1"), frames=slice(1, 3),
+    report = _correct(session, calib, tmp_path / "out", times=TargetTimes.parse("0,1"), frames=slice(1, 3),
                              model=tiny_model_path, outputs=("png",))
     assert [r["frame"] for r in report["per_frame"]] == [1, 2]
     for r in report["per_frame"]:
@@ -243,6 +251,6 @@ def test_frames_become_uint8_mono_or_rgb():
 def test_absolute_times_outside_every_window_say_so(scene, tiny_model_path, tmp_path):
     session, calib = scene
     with pytest.raises(SessionError, match="no target time lies inside a selected frame's readout window"):
-        correct_session(session, calib, tmp_path / "out", times=TargetTimes.parse("5", absolute=True),
+        _correct(session, calib, tmp_path / "out", times=TargetTimes.parse("5", absolute=True),
                         model=tiny_model_path)
     assert not (tmp_path / "out").exists()

@@ -47,6 +47,7 @@ def test_export_then_unroller_on_any_size(tmp_path):
 
     from drivers.events import EVENT_DTYPE
     from inference.export import export_checkpoint
+    from inference.representations import RSTiming
     from inference.unroller import Unroller
 
     data, run = tmp_path / "data", tmp_path / "run"
@@ -64,8 +65,7 @@ def test_export_then_unroller_on_any_size(tmp_path):
     cd["x"], cd["y"], cd["p"] = rng.integers(0, 37, 50), rng.integers(0, 23, 50), rng.integers(0, 2, 50)
     cd["t"] = np.sort(rng.integers(1000, 1000 + 22 * 10 + 100, 50))
     for image in (rng.integers(0, 255, (23, 37), dtype=np.uint8), rng.integers(0, 255, (23, 37, 3), dtype=np.uint8)):
-        frames = unroller.correct(image, cd, t0_us=1000, line_time_us=10, exposure_us=100,
-                                  target_times_us=[1000, 1100, 1320])
+        frames = unroller.correct(image, cd, RSTiming(1000, 10, 100, 23), [1000, 1100, 1320])
         assert len(frames) == 3 and all(f.shape == image.shape and f.dtype == np.uint8 for f in frames)
 
 

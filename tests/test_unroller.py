@@ -7,6 +7,7 @@ import pytest
 
 from drivers.events import EVENT_DTYPE
 from inference.dataset import make_sample, random_config
+from inference.representations import RSTiming
 from inference.unroller import Unroller, tile_grid
 
 
@@ -27,11 +28,8 @@ def test_tile_grid_covers_every_pixel(h, w, tile, overlap):
 def test_tiled_interior_matches_untiled(tiny_model):
     sample = make_sample(random_config(2_000_500, size=(192, 128)))
     rs = np.rint(sample.rs * 255).astype(np.uint8)
-    t = sample.timing
-    kwargs = dict(t0_us=t.t0_us, line_time_us=t.line_time_us, exposure_us=t.exposure_us,
-                  target_times_us=sample.targets_us[:2])
-    whole = tiny_model.correct(rs, sample.events, tile=None, **kwargs)
-    tiled = tiny_model.correct(rs, sample.events, tile=64, overlap=24, **kwargs)
+    whole = tiny_model.correct(rs, sample.events, sample.timing, sample.targets_us[:2], tile=None)
+    tiled = tiny_model.correct(rs, sample.events, sample.timing, sample.targets_us[:2], tile=64, overlap=24)
     for a, b in zip(whole, tiled, strict=True):
         diff = np.abs(a.astype(int) - b.astype(int))[8:-8, 8:-8]
         assert diff.mean() < 0.5 and np.percentile(diff, 99) <= 3, (diff.mean(), np.percentile(diff, 99))
@@ -45,12 +43,12 @@ def test_colour_and_mono_inputs_keep_their_shape(tiny_model):
     cd["x"], cd["y"], cd["p"] = rng.integers(0, 30, 40), rng.integers(0, 20, 40), rng.integers(0, 2, 40)
     cd["t"] = np.sort(rng.integers(0, 300, 40))
     for image in (rng.integers(0, 255, (20, 30), dtype=np.uint8), rng.integers(0, 255, (20, 30, 3), dtype=np.uint8)):
-        frames = tiny_model.correct(image, cd, t0_us=0, line_time_us=10, exposure_us=100, target_times_us=[0, 150],
-                                    tile=16, overlap=4)
+        frames = tiny_model.correct(image, cd, RSTiming(0, 10, 100, 20), [0, 150], tile=16, overlap=4)
         assert [f.shape for f in frames] == [image.shape] * 2 and all(f.dtype == np.uint8 for f in frames)
     with pytest.raises(ValueError, match="uint8"):
-        tiny_model.correct(np.zeros((4, 4), np.float32), cd, t0_us=0, line_time_us=1, exposure_us=1,
-                           target_times_us=[0])
+        tiny_model.correct(np.zeros((4, 4), np.float32), cd, RSTiming(0, 1, 1, 4), [0])
+    with pytest.raises(ValueError, match="20 rows but its timing 30"):  # a timing for another frame
+        tiny_model.correct(image, cd, RSTiming(0, 10, 100, 30), [0])
 
 
 def test_an_export_of_another_format_is_refused(tmp_path):

@@ -1,17 +1,26 @@
-"""`rig correct SESSION --calib CALIB --out DIR`: RS frames + events -> GS video, with the bundled model.
+"""`rig correct SESSION... --calib CALIB --out DIR`: RS frames + events -> GS video, with the bundled model.
 
   rig correct scene.mcap --calib calib.json --out corrected/ --times 8
   rig correct scene.mcap --calib calib.json --out corrected/ --times 0,0.5,1 --frames 10:20
   rig correct scene.mcap --calib calib.json --out corrected/ --times-us 1234567.5,1240000
+  rig correct A.mcap B.mcap 'captures/*.mcap' --calib calib.json --out corrected/ --ray
+  rig correct sessions.txt --out corrected/ --ray head-node:6379 --gpus-per-worker 1
 
 Writes DIR/frames/*.png, DIR/gs.mp4, DIR/corrected.mcap (/gs/image), DIR/correction.rrd and
-DIR/report.json (with PSNR/SSIM against the truth of simulated sessions).
+DIR/report.json (with PSNR/SSIM against the truth of simulated sessions); with several sessions,
+one such folder per session under DIR. A .txt list names one session per line, optionally followed
+by its own calibration file. `--ray` corrects shards of frames on Ray workers (a local Ray without
+an address); a rerun skips shards whose outputs are complete.
 """
 
 from __future__ import annotations
 
 import argparse
+import glob
+import sys
 from pathlib import Path
+
+from drivers.errors import RigError
 
 
 def _frames(text: str) -> slice:
@@ -27,51 +36,113 @@ def _frames(text: str) -> slice:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("correct", help="correct a recorded session's RS frames into a GS video",
+    p = sub.add_parser("correct", help="correct recorded sessions' RS frames into GS video",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("session", type=Path)
-    p.add_argument("--calib", required=True, type=Path, help="the rig's calibration file (rig calibrate all)")
+    p.add_argument("sessions", nargs="+", help="session files, globs, or .txt lists (SESSION [CALIB] per line)")
+    p.add_argument("--calib", type=Path, help="the rig's calibration file (rig calibrate all), for every session "
+                   "without its own in a list")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     times = p.add_mutually_exclusive_group()
     times.add_argument("--times", default="8", help="GS frames per RS frame (N), or fractions of the readout "
                        "window (0,0.5,1); default 8")
     times.add_argument("--times-us", help="absolute target times, RS clock microseconds, comma-separated")
     p.add_argument("--frames", type=_frames, default=slice(None), help="frames A:B (or one index)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (in-process)")
     p.add_argument("--model", type=Path, help="a TorchScript EvUnroll export (default: the bundled model)")
     p.add_argument("--tile", type=int, default=1024, help="tile size in pixels for large frames (0: no tiling)")
     p.add_argument("--outputs", default="png,mp4,mcap,rerun", help="which outputs to write")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate of the MP4")
+    p.add_argument("--ray", nargs="?", const="", metavar="ADDRESS", help="run shards on Ray: a local instance "
+                   "without ADDRESS, else the cluster at ADDRESS (auto, or HOST:PORT); needs the [ray] extra")
+    p.add_argument("--workers", type=int, help="Ray workers (default: as many as the cluster's CPUs or GPUs fit)")
+    p.add_argument("--gpus-per-worker", type=float, default=0.0, help="GPUs per Ray worker (then CUDA)")
+    p.add_argument("--shard-frames", type=int, default=8, help="RS frames per shard (the unit of work and resume)")
     p.set_defaults(run=run)
+
+
+def session_list(names: list[str], calib: Path | None) -> list[tuple[Path, Path]]:
+    """(session, calibration) for each name: a file, a glob, or a .txt list of `SESSION [CALIB]` lines."""
+    pairs = []
+    for name in names:
+        if name.endswith(".txt") and Path(name).is_file():
+            for n, line in enumerate(Path(name).read_text().splitlines(), 1):
+                fields = line.split("#", 1)[0].split()
+                if len(fields) > 2:
+                    raise RigError(f"{name}:{n}: expected `SESSION [CALIB]`, not {line.strip()!r}")
+                if fields:
+                    base = Path(name).parent
+                    own = base / fields[1] if len(fields) == 2 else None
+                    pairs.append((base / fields[0], own))
+        elif glob.has_magic(name):
+            matched = sorted(glob.glob(name))
+            if not matched:
+                raise RigError(f"{name}: no session matches this pattern")
+            pairs.extend((Path(m), None) for m in matched)
+        else:
+            pairs.append((Path(name), None))
+    for session, own in pairs:
+        if own is None and calib is None:
+            raise RigError(f"{session}: no calibration for this session (give --calib, or list it as "
+                           "`SESSION CALIB` in a .txt file)")
+    return [(session, own or calib) for session, own in pairs]
+
+
+def _out_dirs(out: Path, sessions: list[Path]) -> list[Path]:
+    if len(sessions) == 1:
+        return [out]
+    stems = [s.stem for s in sessions]
+    return [out / (stem if stems.count(stem) == 1 else f"{stem}-{k}") for k, stem in enumerate(stems)]
+
+
+def _runner(args: argparse.Namespace):
+    """The Ray runner when asked for and installed; else the in-process one (saying so when Ray was asked for)."""
+    from inference.batch import InProcessRunner
+    from inference.ray_runner import RayOptions, RayRunner, ray_available
+    from inference.unroller import Unroller
+
+    if args.ray is not None and ray_available():
+        return RayRunner(RayOptions(address=args.ray or None, workers=args.workers, model=args.model,
+                                    gpus_per_worker=args.gpus_per_worker))
+    if args.ray is not None:
+        print("rig: ray is not installed (pip install 'hybrid-rig[ray]'): correcting in-process, one shard after "
+              "another", file=sys.stderr)
+    return InProcessRunner(Unroller.load(args.model, device=args.device))
 
 
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from inference.pipeline import TargetTimes, correct_session
+    from inference.batch import Job, correct_batch
+    from inference.pipeline import RunSettings
+    from inference.plan import TargetTimes, plan_correction
+    from inference.unroller import Unroller
 
     times = TargetTimes.parse(args.times_us, absolute=True) if args.times_us else TargetTimes.parse(args.times)
-    outputs = tuple(o.strip() for o in args.outputs.split(",") if o.strip())
-    bars = []  # made on the first frame, so a run refused up front prints only its error
-
-    def progress(done: int, total: int) -> None:
-        if not bars:
-            bars.append(tqdm(total=total, unit="frame", desc="correcting", leave=False))
-        bars[0].update(done - bars[0].n)
-
+    settings = RunSettings(tile=args.tile or None, outputs=tuple(o.strip() for o in args.outputs.split(",")
+                                                                if o.strip()), video_fps=args.fps)
+    pairs = session_list(args.sessions, args.calib)
+    Unroller.load(args.model)  # refuse a broken model before reading any session
+    plans = [plan_correction(session, calib, times=times, frames=args.frames) for session, calib in pairs]
+    jobs = [Job(plan, out) for plan, out in zip(plans, _out_dirs(args.out, [s for s, _ in pairs]), strict=True)]
+    runner = _runner(args)
+    bar = tqdm(total=sum(len(p.frames) for p in plans), unit="frame", desc="correcting", leave=False)
     try:
-        report = correct_session(args.session, args.calib, args.out, times=times, frames=args.frames,
-                                 model=args.model, device=args.device, tile=args.tile or None, outputs=outputs,
-                                 video_fps=args.fps, progress=progress)
+        result = correct_batch(jobs, runner, settings, shard_frames=args.shard_frames, progress=bar.update)
     finally:
-        for bar in bars:
-            bar.close()
-    print(summary(report))
-    return 0
+        bar.close()
+        runner.close()
+    print(f"corrected {len(result.reports)} of {len(jobs)} sessions ({runner.description})")
+    for report in result.reports.values():
+        print(summary(report))
+    if result.resumed:
+        print(f"  {len(result.resumed)} shards were complete from an earlier run and were not corrected again")
+    for name, reason in result.failed:
+        print(f"rig: error: shard {name} failed: {reason}", file=sys.stderr)
+    return 1 if result.failed else 0
 
 
 def summary(report: dict) -> str:
-    lines = [f"corrected {report['frames']} RS frames into {report['gs_frames']} GS frames in "
+    lines = [f"{report['session']}: corrected {report['frames']} RS frames into {report['gs_frames']} GS frames in "
              f"{report['seconds']:.1f} s ({report['gs_frames_per_s']:.2f} GS frames/s, {report['device']})"]
     if report["skipped_frames"]:
         lines.append(f"skipped {len(report['skipped_frames'])} frames without events: {report['skipped_frames'][:10]}")
