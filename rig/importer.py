@@ -25,6 +25,7 @@ import numpy as np
 from drivers.errors import DecodeError, RigError, SessionError
 from drivers.event_files import iter_events, read_raw_header
 from drivers.interface import EventPacket, RSFrame
+from drivers.session import messages
 from drivers.session.writer import SessionWriter
 from drivers.stream_decoder import StreamDecoder
 from drivers.stream_encoder import StreamEncoder
@@ -199,30 +200,32 @@ def import_session(out: str | os.PathLike, *, events: str | os.PathLike | None =
             packet_source = _event_packets(Path(events))
         if bag is not None:
             opened = stack.enter_context(Bag(bag))
+            topics = opened.topics()
+            readouts = [t.name for t in topics.values() if t.msgtype == READOUT_TYPE]
+            if rs_topic is None and len(readouts) == 1 and messages.IMAGE_TOPIC in topics:
+                rs_topic = messages.IMAGE_TOPIC  # a bag of ours (`rig export`): /rs/image is the RS camera
             image_topic = opened.find_topic(IMAGE_TYPES, rs_topic, "image", "--rs-topic")
             event_topic = opened.find_topic(EVENT_TYPES, events_topic, "event", "--events-topic")
             if image_topic is None and event_topic is None:
                 raise CaptureImportError(f"{bag}: no image ({', '.join(IMAGE_TYPES)}) or event ({EVENT_TYPES[0]}) "
                                          f"topic in this bag (topics: {_topic_list(opened)})")
+            clocks = "ROS 2 bag: host times are the bag's receive times; event times the sensor's clock"
             if image_topic is not None:
                 if frames is not None:
                     raise CaptureImportError(f"{bag} has frames on {image_topic}: leave out --frames, or choose "
                                              "another bag")
                 timing = timing or FrameTiming()
-                readout = opened.find_topic((READOUT_TYPE,), None, "readout", "")
-                if readout is not None and timing.rows is None and timing.exposure_us is None:
-                    timing = dataclasses.replace(timing, readout_topic=readout, source=f"{readout} (rig export)")
+                if len(readouts) == 1 and timing.rows is None and timing.exposure_us is None:
+                    timing = dataclasses.replace(timing, readout_topic=readouts[0],
+                                                 source=f"{readouts[0]} (rig export)")
                 timing.check(Path(bag))
                 frame_source = bag_frames(opened, image_topic, timing)
+                clocks += f"; frame times from {timing.source or 'header stamps (' + timing.stamp + ' of exposure)'}"
             if event_topic is not None:
                 packet_source = bag_packets(opened, event_topic)
-            clocks = ("ROS 2 bag: host times are the bag's receive times; frame times from "
-                      f"{timing.source or 'header stamps (' + timing.stamp + ' of exposure)'}; event times "
-                      "the sensor's clock" if image_topic else
-                      "ROS 2 bag: host times are the bag's receive times; event times the sensor's clock")
         return _write(out, frame_source, packet_source, compression, {
-            "kind": "imported", "events_from": str(events or bag or ""), "frames_from": str(frames or bag or ""),
-            "clocks": clocks})
+            "kind": "imported", "events_from": str(events or (bag if packet_source else "") or ""),
+            "frames_from": str(frames or (bag if frame_source else "") or ""), "clocks": clocks})
 
 
 def _write(out: Path, frames: Iterator[RSFrame] | None, packets: Iterator[EventPacket] | None,

@@ -77,7 +77,7 @@ def test_metadata_yaml_is_what_ros2_bag_reads(exported):
 def test_exported_bag_imports_back_to_the_same_session(exported, tmp_path):
     session, bag = exported
     back = tmp_path / "back.mcap"
-    assert main(["import", "--bag", str(bag), "--rs-topic", messages.IMAGE_TOPIC, "--out", str(back)]) == 0
+    assert main(["import", "--bag", str(bag), "--out", str(back)]) == 0  # /rs/image, timed by /rs/readout
     with SessionReader(session) as a, SessionReader(back) as b:
         for x, y in zip(a.frames(), b.frames(), strict=True):
             np.testing.assert_array_equal(x.image, y.image)
