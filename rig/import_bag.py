@@ -21,6 +21,7 @@ host-clock estimate needs.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -84,6 +85,9 @@ class FrameTiming:
         if self.stamp != "start" and self.line_time_us is None:
             raise BagImportError(f"{bag}: --frame-stamp {self.stamp} needs the line time to find the exposure "
                                  "start: give --line-time-us")
+        if self.line_time_us is None:
+            warnings.warn(f"{bag}: no line time given (--line-time-us): frames record 0 until "
+                          "`rig calibrate line-time` measures it", stacklevel=2)
 
 
 def _raw_image(msg) -> tuple[np.ndarray, str]:

@@ -282,6 +282,7 @@ def test_topics_chosen_by_type_or_flag(prophesee_dir, tmp_path, capsys):
     assert not out.exists()
     assert main(["import", "--bag", str(bag), "--exposure-us", "100", "--rs-topic", "/right/image_raw",
                  "--out", str(out)]) == 0
+    assert "no line time given" in capsys.readouterr().err  # a warning: rig calibrate line-time can measure it
     with SessionReader(out) as s:
         counts = s.topic_counts()
         rig = s.metadata()["rig"]
@@ -315,7 +316,8 @@ def test_bad_bags_are_one_line_errors_and_write_nothing(prophesee_dir, tmp_path,
     for name, bag, message in _bad_cases(prophesee_dir, tmp_path):
         out = tmp_path / f"{name}.mcap"
         out.write_bytes(b"an older session")  # a failed import leaves what was there
-        assert main(["import", "--bag", str(bag), "--exposure-us", "100", "--out", str(out)]) == 1, name
+        assert main(["import", "--bag", str(bag), "--exposure-us", "100", "--line-time-us", "10",
+                     "--out", str(out)]) == 1, name
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1, (name, err)
         assert out.read_bytes() == b"an older session" and not list(tmp_path.glob("*.partial")), name
