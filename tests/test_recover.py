@@ -246,3 +246,18 @@ def test_a_zeroed_chunk_header_is_damage_not_an_empty_chunk(session, tmp_path):
     report = recover_session(bad, fixed)
     assert report.chunks_kept == len(chunks) - 1 and report.damage[0].start == a
     assert report.lost == _count(chunks[1][2])
+
+
+def test_a_grown_record_length_does_not_swallow_the_next_chunk(session, tmp_path):
+    # Found by the property above (bit flips): a message index whose length grew by a flip parsed with
+    # the rest taken as padding, so reading jumped over the next, intact chunk and lost it unreported.
+    path, chunks = session
+    data = bytearray(path.read_bytes())
+    at = chunks[2][1]  # the first message index after chunk 2
+    assert data[at] == 0x07
+    data[at + 1:at + 9] = (chunks[3][1] - at - 9).to_bytes(8, "little")  # now ends where chunk 3 ends
+    bad, fixed = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
+    bad.write_bytes(bytes(data))
+    report = recover_session(bad, fixed)
+    assert _all_messages(fixed) == [m for _, _, ms in chunks for m in ms]
+    assert report.chunks_kept == len(chunks) and report.damage and report.damage[0].start == at

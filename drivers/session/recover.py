@@ -354,9 +354,11 @@ class _Salvage:
             raise _Bad(f"{Opcode(opcode).name.lower()} record runs past the end of the file")
         body = buf[pos + 9:pos + 9 + length]
         record = _read_body(opcode, body)
-        if isinstance(record, Chunk) and record._parsed_bytes != length:
-            # A chunk's fields fill its record exactly; a damaged size field must not make it look short.
-            raise _Bad("chunk fields do not fill the chunk record")
+        if record._parsed_bytes != length:
+            # Every writer we know fills records exactly. Taking the rest as padding (as the spec lets
+            # newer fields be skipped) would let a damaged length jump over intact chunks unreported,
+            # and a zeroed chunk header parse as an empty chunk.
+            raise _Bad(f"{Opcode(opcode).name.lower()} record fields do not fill its length")
         if checked and isinstance(record, Chunk):
             return opcode, length, _chunk_records(record)
         if checked and isinstance(record, Attachment) and zlib.crc32(body[:-4]) != int.from_bytes(body[-4:], "little"):
@@ -386,8 +388,6 @@ class _Salvage:
         try:
             opcode, length, record = self._parse(pos, checked=True)
         except _Bad:
-            return False
-        if _body_size(record) not in (None, length):
             return False
         nxt = pos + 9 + length
         if opcode == Opcode.FOOTER:
@@ -549,12 +549,8 @@ def _read_body(opcode: int, body) -> object:
         raise _Bad(f"{Opcode(opcode).name.lower()} record does not parse ({type(error).__name__})") from None
     if stream.count > len(body):
         raise _Bad(f"{Opcode(opcode).name.lower()} record overruns its length")
-    record._parsed_bytes = stream.count  # compared with the record length when resynchronizing
+    record._parsed_bytes = stream.count  # compared with the record's length
     return record
-
-
-def _body_size(record) -> int | None:
-    return getattr(record, "_parsed_bytes", None) if not isinstance(record, list) else None
 
 
 def _chunk_records(chunk: Chunk) -> list:
