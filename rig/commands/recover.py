@@ -1,4 +1,4 @@
-"""`rig recover BROKEN --out FIXED`: salvage a session cut short."""
+"""`rig recover DAMAGED --out FIXED`: salvage a session cut short or damaged in the middle."""
 
 from __future__ import annotations
 
@@ -6,7 +6,10 @@ import argparse
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("recover", help="salvage every complete chunk of a session cut short",
+    p = sub.add_parser("recover", help="salvage every intact chunk of a damaged or cut-short session",
+                       description="Copy every intact chunk, schema, channel, metadata record and attachment "
+                                   "into a new indexed session, skipping damaged ranges; print what was lost "
+                                   "and store it in the new file's 'recording' metadata (rig info shows it).",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("file", help="the damaged session (.mcap)")
     p.add_argument("--out", required=True, help="the new, indexed session to write")
