@@ -3,6 +3,8 @@
 Every item is placed on the `host_time` timeline (the one clock all topics share) and on its own
 sensor clock: `rs_time` for frames and truth (RS camera clock), `event_time` for events and
 triggers (event camera clock). Event frames accumulate `window_us` of events: ON red, OFF blue.
+The recording carries a blueprint (`blueprint`): RS frames, event frames and GS frames side by side,
+the event rate and trigger edges below, all on `host_time`.
 """
 
 from __future__ import annotations
@@ -14,13 +16,34 @@ import numpy as np
 
 from drivers.events import event_image
 from drivers.interface import decode_packets
+from drivers.session import messages
 from drivers.session.reader import SessionReader
 
-__all__ = ["session_to_rerun"]
+__all__ = ["blueprint", "session_to_rerun"]
 
 
 def _to_u8(image: np.ndarray, bit_depth: int) -> np.ndarray:
     return image if image.dtype == np.uint8 else (image >> max(bit_depth - 8, 0)).astype(np.uint8)
+
+
+def blueprint(*, corrected: bool, truth: bool):
+    """The viewer layout: RS | events | GS (corrected and/or truth) in a row, rates below, one timeline.
+
+    `host_time` is the clock every topic shares, so the views move together as the timeline plays.
+    """
+    import rerun.blueprint as rrb
+
+    images = [rrb.Spatial2DView(origin="rs", name="RS input"),
+              rrb.Spatial2DView(origin="events", contents="events/frame", name="events (ON red, OFF blue)")]
+    if corrected:
+        images.append(rrb.Spatial2DView(origin="gs", name="GS corrected"))
+    if truth:
+        images.append(rrb.Spatial2DView(origin="truth", name="GS truth"))
+    plots = rrb.Horizontal(rrb.TimeSeriesView(origin="events/rate", name="event rate (Mev/s)"),
+                           rrb.TimeSeriesView(origin="triggers", name="trigger edges"))
+    return rrb.Blueprint(rrb.Vertical(rrb.Horizontal(*images), plots, row_shares=[3, 1]),
+                         rrb.TimePanel(timeline="host_time", state="expanded"),
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
 
 
 def session_to_rerun(session_path: str | os.PathLike, rrd_path: str | os.PathLike | None = None, *,
@@ -33,10 +56,13 @@ def session_to_rerun(session_path: str | os.PathLike, rrd_path: str | os.PathLik
 
     session_path = Path(session_path)
     rec = rr.RecordingStream("hybrid_rig", recording_id=session_path.stem)
+    with SessionReader(session_path) as session:
+        has_truth = bool(session.topic_counts().get(messages.TRUTH_IMAGE_TOPIC))
+    layout = blueprint(corrected=corrected is not None, truth=has_truth)
     if rrd_path is not None:
-        rec.save(str(rrd_path))
+        rec.save(str(rrd_path), default_blueprint=layout)
     elif spawn:
-        rec.spawn()
+        rec.spawn(default_blueprint=layout)
     logged = 0
 
     def at(host_ns: int, clock: str, sensor_ns: int) -> None:
