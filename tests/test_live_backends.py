@@ -312,3 +312,16 @@ def test_devices_does_not_hang_on_a_silent_sdk(monkeypatch):
     assert time.monotonic() - start < 3
     assert found["lucid"]["status"] == "no answer" and "did not answer within 0.5 s" in found["lucid"]["missing"][0]
     assert found["prophesee"]["status"] != "no answer" and found["sync_box"]["status"] != "no answer"
+
+
+def test_gentl_route_sets_what_the_nodes_offer_and_refuses_the_rest():
+    source = GenTLFrameSource(tlsimu_producer(), GenTLOptions(pixel_format="Mono8", exposure_active_line=None,
+                                                              ptp=False, max_frames=1))
+    with pytest.warns(UserWarning, match="not configured"):
+        source.open()
+    try:
+        assert source.info.extra["PixelFormat"] == "Mono8" and "PtpEnable" not in source.info.extra["not_configured"]
+    finally:
+        source.close()
+    with pytest.raises(DeviceError, match="PixelFormat = 'YUV9' is not offered; allowed: Mono8, Mono8Signed"):
+        GenTLFrameSource(tlsimu_producer(), GenTLOptions(pixel_format="YUV9")).open()
