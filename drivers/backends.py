@@ -24,7 +24,7 @@ from pathlib import Path
 from drivers.errors import RigError
 
 __all__ = ["BACKENDS", "BackendError", "BackendKind", "OpenContext", "Role", "backend_options", "known_specs",
-           "load_rig_config", "open_source", "parse_spec", "register"]
+           "load_rig_config", "open_source", "option_names", "parse_spec", "register", "sim_tables"]
 
 
 class BackendError(RigError):
@@ -143,6 +143,12 @@ def open_source(spec: str, role: Role | str, *, config: Mapping | None = None, w
     return factory(arg, Role(role), options, context or OpenContext())
 
 
+def option_names(name: str) -> list[str]:
+    """The keys of a backend's rig.toml table (none for backends without options)."""
+    kind = BACKENDS[name]
+    return [f.name for f in dataclasses.fields(_load(kind.options))] if kind.options else []
+
+
 def backend_options(name: str, table: object, where: str = "rig config"):
     """A backend's rig.toml table as its typed options (None for backends without options).
 
@@ -158,7 +164,7 @@ def backend_options(name: str, table: object, where: str = "rig config"):
     if not isinstance(table, Mapping):
         raise BackendError(f"{where}: [{name}] must be a table of settings")
     hints = typing.get_type_hints(cls)
-    known = [f.name for f in dataclasses.fields(cls)]
+    known = option_names(name)
     unknown = sorted(set(table) - set(known))
     if unknown:
         raise BackendError(f"{where}: [{name}] has unknown key(s) {unknown}; known: {', '.join(known)}")

@@ -9,9 +9,19 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import textwrap
 from pathlib import Path
 
-from drivers.backends import OpenContext, Role, known_specs, load_rig_config, open_source, sim_tables
+from drivers.backends import (
+    BACKENDS,
+    OpenContext,
+    Role,
+    known_specs,
+    load_rig_config,
+    open_source,
+    option_names,
+    sim_tables,
+)
 from drivers.errors import RigError
 
 __all__ = ["add_parsers", "load_rig_config", "run_record", "run_simulate", "sim_config_from_args"]
@@ -30,12 +40,14 @@ textures: dead_leaves (procedural), checker, and the photographs bundled with sc
 
 --config takes a TOML file with optional tables [scene], [rs], [events], [clock], [sync] and a
 top-level seed, whose keys are the fields of drivers.sim's SceneConfig, RSCameraConfig,
-EventCameraConfig, ClockModel and SyncConfig; options given on the command line win. For live
-cameras: [lucid] pixel_format, exposure_us, gain_db, fps, ptp, ptp_timeout_s, exposure_active_line,
-line_time_us; [genicam] serial, pixel_format, exposure_us, gain_db, fps, exposure_active_line, ptp,
-ptp_timeout_s, line_time_us, max_frames; [prophesee] erc_rate and a [prophesee.biases] table
-(bias_diff_on = 10, ...): the fields of drivers.lucid.LucidOptions, drivers.genicam.GenTLOptions and
-drivers.prophesee.PropheseeOptions."""
+EventCameraConfig, ClockModel and SyncConfig; options given on the command line win."""
+
+
+def _live_help() -> str:
+    """The live cameras' rig.toml tables, read from their option types (drivers.backends)."""
+    tables = "; ".join(f"[{name}] {', '.join(option_names(name))}" for name, kind in BACKENDS.items() if kind.options)
+    return textwrap.fill(f"For live cameras: {tables} (biases as a [prophesee.biases] table: bias_diff_on = 10, ...).",
+                         100)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -120,7 +132,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     sim.set_defaults(run=run_simulate)
 
     rec = sub.add_parser("record", help="record an RS camera and an event camera into one session",
-                         epilog=f"backends: {known_specs()}\n\n" + SCENE_HELP, formatter_class=fmt)
+                         epilog=f"backends: {known_specs()}\n\n{SCENE_HELP}\n{_live_help()}", formatter_class=fmt)
     rec.add_argument("--rs", required=True, help="RS camera backend")
     rec.add_argument("--ev", required=True, help="event camera backend")
     rec.add_argument("--duration", type=float, required=True, help="seconds to record")
