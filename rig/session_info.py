@@ -35,7 +35,7 @@ def summarize_session(path: str | os.PathLike) -> dict:
             break
         recording = meta.get("recording", {})
         recovered = recording.get("recovered") or {}  # written by `rig recover`: what it could not read
-        finished = "frames" in recording or "events" in recording  # the recorder's own record
+        finished = bool(set(recording) - {"recovered"})  # the recorder's (or importer's) own record
         duration = (end - start) / 1e9 if end > start else 0.0
         n_frames = counts.get("/rs/image", 0)
         return {

@@ -249,6 +249,8 @@ class _Salvage:
                 raise SessionError(f"{self.path}: not an MCAP session (no MCAP magic and no record that checks out)")
             self.report.damage.append(Damage(0, start, "file start damaged (no MCAP magic)"))
         else:
+            if not header_ok:  # the summary is intact: it says where everything is
+                self.report.damage.append(Damage(0, 8, "file start damaged (no MCAP magic)"))
             start = 8
         self._scan(start)
         self._account()
