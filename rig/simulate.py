@@ -22,7 +22,8 @@ def device_metadata(frames, events) -> dict:
         if source is not None:
             info = source.info
             out[role] = {"model": info.model, "serial": info.serial, "firmware": info.firmware,
-                         "width": info.width, "height": info.height, "backend": info.backend, **info.extra}
+                         "width": info.width, "height": info.height, "backend": info.backend, "live": info.live,
+                         **({"encoding": info.encoding.value} if info.encoding else {}), **info.extra}
     return out
 
 
