@@ -128,12 +128,12 @@ def _raw_or_dat_packets(path: Path) -> Iterator[EventPacket]:
                           encoding="evt3")
 
 
-def _event_packets(path: Path) -> Iterator[EventPacket]:
+def _event_packets(path: Path, topic: str | None = None) -> Iterator[EventPacket]:
     if not path.exists():
         raise CaptureImportError(f"{path}: no such file")
     if path.is_dir() or path.suffix.lower() in STORAGE_SUFFIXES:
         with Bag(path) as bag:
-            topic = bag.find_topic(EVENT_TYPES, None, "event", "--bag BAG --events-topic T")
+            topic = bag.find_topic(EVENT_TYPES, topic, "event", "--events-topic")
             if topic is None:
                 raise CaptureImportError(f"{path}: no {EVENT_TYPES[0]} topic in this bag "
                                          f"(topics: {_topic_list(bag)})")
@@ -197,7 +197,7 @@ def import_session(out: str | os.PathLike, *, events: str | os.PathLike | None =
         if frames is not None:
             frame_source = _frames(Path(frames), Path(frame_times))
         if events is not None:
-            packet_source = _event_packets(Path(events))
+            packet_source = _event_packets(Path(events), events_topic)
         if bag is not None:
             opened = stack.enter_context(Bag(bag))
             topics = opened.topics()

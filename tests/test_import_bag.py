@@ -290,6 +290,17 @@ def test_topics_chosen_by_type_or_flag(prophesee_dir, tmp_path, capsys):
     assert "receive times" in rig["clocks"]
 
 
+def test_events_flag_on_a_bag_with_two_event_cameras(prophesee_dir, tmp_path, capsys):
+    packets = _real_packets(prophesee_dir)
+    bag = write_bag(tmp_path / "stereo", {"/left/events": (EVENTS, packets), "/right/events": (EVENTS, packets[:10])})
+    out = tmp_path / "s.mcap"
+    assert main(["import", "--events", str(bag), "--out", str(out)]) == 1
+    assert "several event topics (/left/events, /right/events)" in capsys.readouterr().err and not out.exists()
+    assert main(["import", "--events", str(bag), "--events-topic", "/right/events", "--out", str(out)]) == 0
+    with SessionReader(out) as s:
+        assert s.topic_counts()[messages.EVENTS_TOPIC] == 10
+
+
 def _bad_cases(prophesee_dir, tmp_path):
     strings = {"/chatter": ("std_msgs/msg/String", [(1, STORE.types["std_msgs/msg/String"](data="hi"))])}
     yield "no-topic", write_bag(tmp_path / "nothing", strings), "no image"

@@ -20,7 +20,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bag", type=Path, help="ROS 2 bag: a rosbag2 directory, or one .mcap or .db3 file")
     p.add_argument("--rs-topic", help="the bag's image topic (sensor_msgs Image or CompressedImage), "
                                       "when it has several")
-    p.add_argument("--events-topic", help="the bag's event_camera_msgs/EventPacket topic, when it has several")
+    p.add_argument("--events-topic", help="the bag's event_camera_msgs/EventPacket topic, when it has several "
+                                          "(with --bag or --events)")
     p.add_argument("--events", type=Path, help="Prophesee RAW (any EVT encoding), DAT, or ROS 2 bag")
     p.add_argument("--frames", type=Path, help="directory of RS frames as image files")
     p.add_argument("--frame-times", type=Path, help="CSV of frame timing (see below)")
