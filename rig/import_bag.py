@@ -14,9 +14,11 @@ Frames: `sensor_msgs/msg/Image` (mono8, mono16, bayer_*8/16, rgb8, bgr8, rgba8, 
 is not in those messages: exposure and line time come from a CSV, flags or rig.toml, and the
 header stamp marks the exposure start, middle or end (`FrameTiming.stamp`).
 
-Host times: the bag's own timestamps, when the recorder received each message. They are one
-clock for every topic, whatever each driver puts in its stamps, which is what the calibration's
-host-clock estimate needs.
+Host times (what the calibration's host-clock estimate pairs across the two cameras): an event
+packet's is its header stamp, the driver's host time, unless that is more than a second from when
+the bag recorded the packet (a bag re-recorded from playback keeps the original stamps), and then
+the bag's time. A frame's is the bag's time: what camera drivers stamp varies (host or camera
+clock, exposure or arrival).
 """
 
 from __future__ import annotations
@@ -178,6 +180,15 @@ def bag_frames(bag: Bag, topic: str, timing: FrameTiming) -> Iterator[RSFrame]:
                       exposure_ns=int(exposure_ns), line_time_ns=int(line_ns), host_time_ns=log_ns)
 
 
+_STAMP_TRUSTED_NS = 1_000_000_000
+
+
+def _packet_host_ns(stamp_ns: int, log_ns: int) -> int:
+    # The driver's stamp when it is on the recorder's clock (ms of latency), else the recorder's time,
+    # so that event packets and frames (always the recorder's time) share one clock.
+    return stamp_ns if abs(stamp_ns - log_ns) < _STAMP_TRUSTED_NS else log_ns
+
+
 def bag_packets(bag: Bag, topic: str) -> Iterator[EventPacket]:
     """The event topic's packets as one EVT 3.0 stream, in the bag's order."""
     encoding = None
@@ -204,4 +215,5 @@ def bag_packets(bag: Bag, topic: str) -> Iterator[EventPacket]:
                 raise BagImportError(f"{bag.path}: {topic} message {k}: cannot re-encode {encoding} as "
                                      f"EVT 3.0: {error}") from None
         yield EventPacket(data=data, seq=int(msg.seq), width=int(msg.width), height=int(msg.height),
-                          host_time_ns=log_ns, encoding="evt3")
+                          host_time_ns=_packet_host_ns(messages.stamp_ns(msg.header.stamp), log_ns),
+                          encoding="evt3")

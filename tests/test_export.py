@@ -83,11 +83,8 @@ def test_exported_bag_imports_back_to_the_same_session(exported, tmp_path):
             np.testing.assert_array_equal(x.image, y.image)
             assert (x.exposure_start_ns, x.exposure_ns, x.line_time_ns, x.frame_id, x.host_time_ns, x.bit_depth) == \
                    (y.exposure_start_ns, y.exposure_ns, y.line_time_ns, y.frame_id, y.host_time_ns, y.bit_depth)
-        packets = list(a.packets())
-        assert [p.data for p in packets] == [p.data for p in b.packets()]
-        # Host times come from the bag's log times, which never go back within a topic (see the exporter).
-        hosts = np.maximum.accumulate([p.host_time_ns for p in packets]).tolist()
-        assert [p.host_time_ns for p in b.packets()] == hosts
+        # A packet's host time is its header stamp: exact, though its log time may have been moved up.
+        assert [(p.data, p.host_time_ns) for p in a.packets()] == [(p.data, p.host_time_ns) for p in b.packets()]
 
 
 def test_export_refusals_are_one_line_and_leave_nothing(exported, tmp_path, capsys):

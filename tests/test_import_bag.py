@@ -129,7 +129,8 @@ def test_real_driver_packets_in_any_layout_import_to_the_raw_files_events(prophe
     np.testing.assert_array_equal(tr, want.triggers)
     with SessionReader(out) as s:
         hosts = [p.host_time_ns for p in s.packets()]
-    assert hosts == [t for t, _ in packets]  # host time = when the recorder got each message
+    # This bag was re-recorded: its stamps are a year before the bag's times, so the bag's times are the host's.
+    assert hosts == [t for t, _ in packets]
 
 
 def test_mcap_bag_through_events_flag_and_single_files(prophesee_dir, tmp_path):
@@ -180,7 +181,9 @@ def test_evt2_and_evt21_packets_are_reencoded_exactly(tmp_path, encoding):
     np.testing.assert_array_equal(cd, want_cd)
     np.testing.assert_array_equal(tr, want_tr)
     with SessionReader(tmp_path / "s.mcap") as s:
-        assert {p.encoding for p in s.packets()} == {"evt3"}
+        packets = list(s.packets())
+    assert {p.encoding for p in packets} == {"evt3"}
+    assert [p.host_time_ns for p in packets] == [5_000 + k for k in range(len(chunks))]  # the driver's stamps
 
 
 def _frames_bag(tmp_path, kinds: dict, n=4, size=(40, 30), stamp0=1_700_000_000_000_000_000, period=50_000_000):
