@@ -40,6 +40,7 @@ POLL_SLEEP_S = 0.002
 # holds back (up to 8 KiB, seconds of a quiet scene) come out within ROTATE_S.
 ROTATE_BYTES = 64 << 20
 ROTATE_S = 0.2
+_HEADER_END = b"% end\n"
 
 
 @dataclass(frozen=True)
@@ -92,19 +93,21 @@ class RawTap:
         return self._skip_header()
 
     def _skip_header(self) -> bytes:
-        """Header lines start with '%' (OpenEB's RAW header); the data is what follows them."""
+        """OpenEB writes its RAW header (GenericHeader::to_string) ending in '% end'; the data follows it.
+
+        Only that line ends the header: a data byte may be '%' too.
+        """
         buf = self._pending
-        while buf.startswith(b"%"):
-            end = buf.find(b"\n")
-            if end < 0:
-                self._pending = buf
-                return b""  # the header line is not complete yet
-            buf = buf[end + 1:]
         if not buf:
-            self._pending = b""
-            return b""
+            return b""  # nothing flushed yet
+        if not buf.startswith(b"%"):  # no header at all: all of it is data
+            self._header_done, self._pending = True, b""
+            return buf
+        end = buf.find(_HEADER_END)
+        if end < 0:
+            return b""  # the header is not all there yet
         self._header_done, self._pending = True, b""
-        return buf
+        return buf[end + len(_HEADER_END):]
 
     def _end_log(self) -> bytes:
         self._stream.stop_log_raw_data()  # flushes and closes the HAL's file

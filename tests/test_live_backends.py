@@ -176,6 +176,15 @@ def test_prophesee_streams_a_real_recording_untouched_with_every_openeb(prophese
     assert set(glob.glob(os.path.join(tempfile.gettempdir(), "rig-prophesee-*"))) == before  # logs removed
 
 
+@pytest.mark.parametrize("version", ["4.6", "5.1"])
+def test_prophesee_log_header_ends_at_its_end_line_not_at_data_that_looks_like_one(version):
+    payload = b"%\n% x\n" + bytes(range(256)) * 40  # the stream's first words happen to read as header lines
+    hal = FakeHal(version, payload, chunk=3000)
+    source = PropheseeEventSource(hal=hal)
+    source.open()
+    assert b"".join(p.data for p in _stream_all(source, hal)) == payload
+
+
 @pytest.mark.parametrize("version", OPENEB_VERSIONS)
 def test_prophesee_silent_camera_is_polled_and_close_ends_the_stream(version):
     hal = FakeHal(version, silent=True)
