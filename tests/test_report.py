@@ -202,3 +202,15 @@ def test_rerun_layout_puts_rs_events_and_gs_side_by_side(corrected, tmp_path):
     assert {"/rs", "/events", "/gs", "/truth"} <= {o if o.startswith("/") else "/" + o for o in origins}, origins
     assert timeline == "host_time"
 
+
+
+def test_rig_correct_report_flag(corrected, tiny_model_path, tmp_path):
+    from rig.cli import main
+
+    root, calib, _ = corrected
+    out = tmp_path / "out"
+    assert main(["correct", str(root / "scene.mcap"), "--calib", str(calib), "--out", str(out), "--times", "2",
+                 "--frames", "0:2", "--model", str(tiny_model_path), "--report"]) == 0
+    page = (out / "index.html").read_text()
+    assert page.count("data:video/mp4;base64,") == 2 and "Scores per frame" in page
+    assert _probe(out / "comparison.mp4")[4] == 4  # 2 RS frames x 2 GS frames

@@ -52,6 +52,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tile", type=int, default=1024, help="tile size in pixels for large frames (0: no tiling)")
     p.add_argument("--outputs", default="png,mp4,mcap,rerun", help="which outputs to write")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate of the MP4")
+    p.add_argument("--report", action="store_true", help="also write DIR/index.html: one self-contained page with "
+                   "the videos, side-by-side stills, scores, calibration and provenance (rig/report.py)")
     p.add_argument("--ray", nargs="?", const="", metavar="ADDRESS", help="run shards on Ray: a local instance "
                    "without ADDRESS, else the cluster at ADDRESS (auto, or HOST:PORT); needs the [ray] extra")
     p.add_argument("--workers", type=int, help="Ray workers (default: as many as the cluster's CPUs or GPUs fit)")
@@ -134,6 +136,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"corrected {len(result.reports)} of {len(jobs)} sessions ({runner.description})")
     for report in result.reports.values():
         print(summary(report))
+        if args.report:
+            from rig.report import build_report
+
+            page = build_report(report["session"], report["calibration"], report,
+                                Path(report["report"]).parent / "index.html")
+            print(f"  page   {page['html']}")
     if result.resumed:
         print(f"  {len(result.resumed)} shards were complete from an earlier run and were not corrected again")
     for name, reason in result.failed:
