@@ -1,8 +1,10 @@
 """Calibrate a rig from a recorded session: time sync, line time, homography, and the file they go in.
 
-Each step reads what it needs from the session, returns its result with residuals, and can save a
-plot a person judges at a glance. `update_calibration` merges results into the calibration file,
-keeping what is already there for the other parts.
+`calibrate_rig` is the one call that does it all (`rig calibrate` and `rig demo` both use it): it
+runs each step in the order the others need, calibrates whatever the session allows, and says
+where each part came from. Each step reads what it needs from the session, returns its result with
+residuals, and can save a plot a person judges at a glance. `update_calibration` merges results
+into the calibration file, keeping what is already there for the other parts.
 """
 
 from __future__ import annotations
@@ -17,8 +19,10 @@ import numpy as np
 from calib.calibration import Calibration, load, save
 from calib.errors import CalibrationError
 from calib.homography import BoardSpec, HomographyResult, blink_views, detect_board, fit_homography
-from calib.line_time import LineTimeResult, band_edges_rs_us, led_edges, line_time_from_led
+from calib.light_steps import split_bursts, sync_from_light_steps
+from calib.line_time import LineTimeResult, band_edges_rs_us, line_time_from_led
 from calib.time_sync import (
+    SyncMethod,
     SyncResult,
     refine_sync_per_pixel,
     sync_from_bands,
@@ -28,11 +32,9 @@ from calib.time_sync import (
 )
 from drivers.interface import RSFrame, decode_packets
 
-__all__ = ["SessionData", "calibrate_homography", "calibrate_line_time", "calibrate_sync", "fold_row0_offset",
-           "load_session_data", "split_bursts", "update_calibration"]
-
-_FAST_BURSTS_S = 0.05  # bursts closer than this are an LED; a blinking monitor is slower
-
+__all__ = ["PARTS", "RigCalibration", "SessionData", "calibrate_homography", "calibrate_line_time", "calibrate_rig",
+           "calibrate_sync", "existing_calibration", "fold_row0_offset", "line_time_from_readout", "load_session_data",
+           "split_bursts", "update_calibration"]
 
 @dataclass
 class SessionData:
@@ -68,19 +70,6 @@ def load_session_data(path: str | os.PathLike) -> SessionData:
     return SessionData(Path(path), frames, cd[np.argsort(cd["t"], kind="stable")], triggers, size,
                        packet_host_us=np.array([d.packet.host_time_ns / 1e3 for d in timed]),
                        packet_end_us=np.array([float(d.cd["t"].max()) for d in timed]))
-
-
-def split_bursts(cd: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Event bursts (whole-view blinks) split into fast ones (an LED) and slow ones (the monitor)."""
-    times, polarity = led_edges(cd, bin_us=200, min_fraction=0.2)
-    gaps = np.full(len(times), np.inf)
-    for pol in (0, 1):
-        idx = np.flatnonzero(polarity == pol)
-        if len(idx) > 1:
-            d = np.diff(times[idx])
-            gaps[idx] = np.minimum(np.r_[np.inf, d], np.r_[d, np.inf])
-    fast = gaps < _FAST_BURSTS_S * 1e6
-    return {"led": (times[fast], polarity[fast]), "board": (times[~fast], polarity[~fast])}
 
 
 def calibrate_sync(data: SessionData, *, channel: int | None = None,
@@ -130,12 +119,12 @@ def fold_row0_offset(sync: SyncResult, line: LineTimeResult) -> tuple[SyncResult
     error; without one the two cannot be told apart, and what correction needs is events aligned with
     the frames as reported, so the whole offset goes into the clock model.
     """
-    if sync.method == "triggers":
+    if sync.method == SyncMethod.TRIGGERS:
         return sync, line
     # The fit says the events land phi later than the bands they made (tau = start + E/2 + phi + L * row):
     # map them phi earlier, and the fitted points with them.
     phi = line.row0_offset_us
-    return (dataclasses.replace(sync, offset_us=sync.offset_us - phi, method=f"{sync.method}+led"),
+    return (dataclasses.replace(sync, offset_us=sync.offset_us - phi, row0_folded=True),
             dataclasses.replace(line, row0_offset_us=0.0, times_us=[t - phi for t in line.times_us]))
 
 
@@ -155,7 +144,8 @@ def calibrate_homography(data: SessionData, sync: SyncResult, *, board: BoardSpe
     """Board corners in RS frames and event blink views at the same time, pooled into one homography."""
     spec = board or BoardSpec()
     w, h = data.event_size
-    views = blink_views(data.cd, w, h, edges=split_bursts(data.cd)["board"])
+    edges = split_bursts(data.cd)["board"]
+    views = blink_views(data.cd, w, h, edges=edges)
     if not views:
         raise CalibrationError(f"{data.path}: no board blinks found in the events")
     starts = np.array([f.exposure_start_ns / 1e3 for f in data.frames])
@@ -168,7 +158,7 @@ def calibrate_homography(data: SessionData, sync: SyncResult, *, board: BoardSpe
         t_rs = sync.scale * t_on + sync.offset_us
         # A frame exposed entirely after the board lit up, within the same blink.
         readout = (data.frames[0].height - 1) * data.frames[0].line_time_ns / 1e3 + data.frames[0].exposure_ns / 1e3
-        on_us = _board_on_us(views, t_on)
+        on_us = _board_on_us(edges, t_on)
         candidates = np.flatnonzero((starts > t_rs + 0.1 * period) & (starts + readout < t_rs + on_us))
         # Every frame of this blink sees the same still board: average their corners (less noise).
         found: dict[int, list] = {}
@@ -185,25 +175,146 @@ def calibrate_homography(data: SessionData, sync: SyncResult, *, board: BoardSpe
     return fit_homography(pairs, method=method), used
 
 
-def _board_on_us(views: list, t_on: float) -> float:
-    """How long the board stays lit after t_on: half the blink period, from the views' spacing."""
-    times = np.array([t for t, _ in views])
-    gaps = np.diff(times)
-    return float(np.median(gaps)) / 2 if len(gaps) else 100_000.0
+def _board_on_us(edges: tuple[np.ndarray, np.ndarray], t_on: float) -> float:
+    """How long the board stays lit after its rising burst at t_on: until the next falling burst.
+
+    Blinks by hand or by a slideshow are not regular, so each blink's own end counts; after the
+    last falling burst, the median of the other blinks' lit times.
+    """
+    times, polarity = edges
+    later = times[(polarity == 0) & (times > t_on)]
+    if len(later):
+        return float(later[0] - t_on)
+    rising = times[polarity == 1]
+    lit = [f - r for r in rising for f in times[(polarity == 0) & (times > r)][:1]]
+    return float(np.median(lit)) if lit else 100_000.0
+
+
+PARTS = ("sync", "line_time", "homography")
+
+
+@dataclass
+class RigCalibration:
+    """What `calibrate_rig` found: each part (None where the session did not allow it), where it came from."""
+
+    sync: SyncResult | None = None
+    line: LineTimeResult | None = None
+    homography: HomographyResult | None = None
+    board_views: list = field(default_factory=list)  # (t_on, frame ids, corners) per board view used
+    sources: dict[str, str] = field(default_factory=dict)  # part -> where it came from, for the summary
+    warnings: list[str] = field(default_factory=list)
+
+    def save(self, out: str | os.PathLike, data: SessionData) -> Calibration:
+        calibration = update_calibration(out, data, sync=self.sync, line=self.line, homography=self.homography)
+        if self.sources:
+            calibration.extra["sources"] = {**calibration.extra.get("sources", {}), **self.sources}
+            save(calibration, out)
+        return calibration
+
+
+def line_time_from_readout(data: SessionData) -> LineTimeResult | None:
+    """The line time the session's readout records carry (as the camera reported it or as imported)."""
+    reported = [f.line_time_ns / 1e3 for f in data.frames if f.line_time_ns > 0]
+    if not reported:
+        return None
+    line = float(np.median(reported))
+    return LineTimeResult(line_time_us=line, row0_offset_us=0.0, edges_used=0, residual_rms_rows=0.0,
+                          reported_line_time_us=line)
+
+
+def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: BoardSpec | None = None,
+                  method: str = "ransac", channel: int | None = None,
+                  known_homography: np.ndarray | None = None) -> RigCalibration:
+    """Everything `rig calibrate all` does, in the order the steps need each other.
+
+    1. Sync from trigger edges, else a coarse sync from content (host clock, LED bands: ms to 0.2 ms).
+    2. Homography from the board views (a coarse sync is enough to pair them with frames); without
+       LED bands, it refines the content sync pixel by pixel.
+    3. Without triggers: offset and drift from every light step (board blinks, LED edges), and with
+       an LED the line time in the same fit (`calib.light_steps`); else the LED fit's row-0 offset
+       goes into the clock.
+    4. With triggers: the line time from the LED; without an LED, the readout records' (with a warning).
+    A part the session does not allow is left out with a warning (the rest is still calibrated);
+    only a session that allows no sync at all raises.
+    """
+    result = RigCalibration()
+    sync = calibrate_sync(data, channel=channel, homography_event_to_rs=known_homography)
+    homography_matrix = known_homography
+    if "homography" in parts or (sync.method != SyncMethod.TRIGGERS and known_homography is None):
+        try:
+            result.homography, result.board_views = calibrate_homography(data, sync, board=board, method=method)
+            homography_matrix = result.homography.homography_event_to_rs
+            result.sources["homography"] = (f"board: {len(result.board_views)} views, "
+                                            f"{result.homography.inliers} corners")
+        except CalibrationError as error:
+            result.warnings.append(f"no homography from this session ({error})")
+    if sync.method == SyncMethod.CONTENT and homography_matrix is not None:
+        sync = calibrate_sync(data, homography_event_to_rs=homography_matrix)
+    led_times, _ = split_bursts(data.cd)["led"]
+    has_led = len(led_times) >= 4
+    line = None
+    if sync.method != SyncMethod.TRIGGERS:
+        try:
+            steps_sync, line = sync_from_light_steps(data.frames, data.cd, sync, fit_line_time=has_led,
+                                                     homography_event_to_rs=homography_matrix)
+        except CalibrationError as error:
+            result.warnings.append(f"no light-step sync ({error}); the clock is from {sync.method} only")
+        else:
+            sync = steps_sync
+            if line is not None:
+                result.sources["line_time"] = f"light steps: {line.edges_used} band edges against event bursts"
+    if line is None and has_led and ("line_time" in parts or sync.method != SyncMethod.TRIGGERS):
+        try:
+            line = calibrate_line_time(data, sync)
+            if sync.method != SyncMethod.TRIGGERS:
+                sync, line = fold_row0_offset(sync, line)
+            result.sources["line_time"] = f"LED: {line.edges_used} band edges against LED edges"
+        except CalibrationError as error:
+            result.warnings.append(f"no line time from the LED ({error})")
+    if line is None and "line_time" in parts:
+        line = line_time_from_readout(data)
+        if line is None:
+            result.warnings.append("no line time: no blinking LED in the session and no line time in its readout "
+                                   "records; record a blinking LED and run `rig calibrate line-time`")
+        else:
+            result.sources["line_time"] = "readout records (not measured)"
+            result.warnings.append(f"no blinking LED in {data.path.name}: the line time ({line.line_time_us:.4f} us) "
+                                   "is the readout records' value; to measure it, record an LED blinking at a few "
+                                   "hundred Hz with a short exposure (100 to 300 us) and run `rig calibrate "
+                                   "line-time`")
+    result.sync, result.line = sync, line
+    result.sources["sync"] = _sync_source(sync)
+    return result
+
+
+def _sync_source(sync: SyncResult) -> str:
+    if sync.method == SyncMethod.TRIGGERS:
+        return f"trigger edges: {sync.pairs} frames paired, residual RMS {sync.residual_rms_us:.2f} us"
+    if sync.method == SyncMethod.LIGHT_STEPS:
+        return (f"light steps: {sync.pairs} paired ({sync.steps.get('board', 0)} board blinks, "
+                f"{sync.steps.get('led', 0)} LED edges), residual RMS {sync.residual_rms_us:.2f} us, offset and drift")
+    folded = ", LED row-0 offset folded in" if sync.row0_folded else ""
+    return f"{sync.method}: {sync.pairs} pairs, offset only (drift taken as zero){folded}"
+
+
+def existing_calibration(out: str | os.PathLike, data: SessionData) -> Calibration | None:
+    """The calibration file being updated (None if absent), refused if it is for another rig's sizes."""
+    out = Path(out)
+    if not out.exists():
+        return None
+    calibration = load(out)
+    if tuple(calibration.rs_size) != data.rs_size or tuple(calibration.event_size) != data.event_size:
+        raise CalibrationError(f"{out}: calibration is for RS {calibration.rs_size} / events "
+                               f"{calibration.event_size}, but {data.path} has RS {data.rs_size} / events "
+                               f"{data.event_size}; write to a new file")
+    return calibration
 
 
 def update_calibration(out: str | os.PathLike, data: SessionData, *, sync: SyncResult | None = None,
                        line: LineTimeResult | None = None, homography: HomographyResult | None = None) -> Calibration:
     """Merge results into `out` (created if absent; sizes must match an existing file)."""
     out = Path(out)
-    if out.exists():
-        calibration = load(out)
-        if tuple(calibration.rs_size) != data.rs_size or tuple(calibration.event_size) != data.event_size:
-            raise CalibrationError(f"{out}: calibration is for RS {calibration.rs_size} / events "
-                                   f"{calibration.event_size}, but {data.path} has RS {data.rs_size} / events "
-                                   f"{data.event_size}; write to a new file")
-    else:
-        calibration = Calibration(rs_size=data.rs_size, event_size=data.event_size)
+    calibration = existing_calibration(out, data) or Calibration(rs_size=data.rs_size, event_size=data.event_size)
     residuals = dict(calibration.extra.get("residuals", {}))
     if sync is not None:
         calibration.clock_scale, calibration.clock_offset_us = sync.scale, sync.offset_us

@@ -4,7 +4,8 @@ One versioned JSON file. Fixed keys other programs rely on:
 
 * `version` (integer), `rs_size` and `event_size` ([width, height]);
 * `homography_event_to_rs`: 3x3 row-major, event pixel (x, y, 1) -> RS pixel, mirror flip included;
-* `clock`: `scale` and `offset_us` with t_rs = scale * t_event + offset_us (microseconds);
+* `clock`: `scale` and `offset_us` with t_rs = scale * t_event + offset_us (microseconds: the project's one
+  clock model, `drivers.sim.clock.EventToRSClock`);
 * `line_time_us`.
 
 More keys are kept: `exposure_us`, `row0_offset_us`, `residuals`, `source_session`, ...
@@ -19,10 +20,12 @@ import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from calib.errors import CalibrationError
 from drivers.events import EVENT_DTYPE
+from drivers.sim.clock import EventToRSClock
 
 __all__ = ["CALIBRATION_VERSION", "Calibration", "load", "save"]
 
@@ -42,23 +45,28 @@ class Calibration:
     extra: dict = field(default_factory=dict)
 
     # --- applying it ----------------------------------------------------------------------------
+    @property
+    def clock(self) -> EventToRSClock:
+        """The time sync as the shared clock model."""
+        self._need("clock", self.clock_scale is not None)
+        return EventToRSClock(self.clock_scale, self.clock_offset_us)
+
     def event_time_to_rs_us(self, t_event_us: np.ndarray | float) -> np.ndarray:
         """Event-clock microseconds -> RS-clock microseconds."""
-        self._need("clock", self.clock_scale is not None)
-        return self.clock_scale * np.asarray(t_event_us, np.float64) + self.clock_offset_us
+        return self.clock.rs_us(t_event_us)
 
     def rs_time_to_event_us(self, t_rs_us: np.ndarray | float) -> np.ndarray:
-        self._need("clock", self.clock_scale is not None)
-        return (np.asarray(t_rs_us, np.float64) - self.clock_offset_us) / self.clock_scale
+        return self.clock.event_us(t_rs_us)
 
     def event_xy_to_rs(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Event pixel coordinates -> RS pixel coordinates (float)."""
         self._need("homography", self.homography_event_to_rs is not None)
-        h = self.homography_event_to_rs
-        x = np.asarray(x, np.float64)
-        y = np.asarray(y, np.float64)
-        den = h[2, 0] * x + h[2, 1] * y + h[2, 2]
-        return (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / den, (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / den
+        x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
+        if x.size == 0:
+            return x.copy(), y.copy()
+        points = np.stack([x.ravel(), y.ravel()], axis=1)[None]
+        mapped = cv2.perspectiveTransform(points, np.asarray(self.homography_event_to_rs, np.float64))[0]
+        return mapped[:, 0].reshape(x.shape), mapped[:, 1].reshape(x.shape)
 
     def map_events(self, cd: np.ndarray) -> np.ndarray:
         """CD events in RS pixels and on the RS clock (us), in their original order.

@@ -17,7 +17,7 @@ import numpy as np
 
 from calib.errors import CalibrationError
 
-__all__ = ["LineTimeResult", "band_edges_rs_us", "led_edges", "line_time_from_led"]
+__all__ = ["LineTimeResult", "band_edges_rs_us", "led_edges", "line_time_from_led", "readout_order"]
 
 
 @dataclass
@@ -72,8 +72,17 @@ def led_edges(cd: np.ndarray, *, bin_us: int = 10, min_fraction: float = 0.2) ->
     return np.asarray(times)[order], np.asarray(polarity)[order]
 
 
+def readout_order(profile: np.ndarray, frame) -> np.ndarray:
+    """A per-row profile in the order the rows were read, so index k is exposed k line times after row 0.
+
+    Read bottom-to-top, a light turning on brightens the rows read last, the top ones: in image rows
+    that is a falling profile, in readout order a rising one, as for any readout.
+    """
+    return profile[::-1] if frame.readout.value == "bottom_to_top" else profile
+
+
 def _band_edges(profile: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sub-row positions where the profile crosses half way, and whether it rises (1) or falls (0)."""
+    """Sub-row positions where a readout-order profile crosses half way, rising (1: light on) or falling (0)."""
     lo, hi = np.percentile(profile, 5), np.percentile(profile, 95)
     if hi - lo < 4:
         return np.zeros(0), np.zeros(0, int)
@@ -95,9 +104,7 @@ def band_edges_rs_us(frames: list, *, line_time_us: float | None = None) -> tupl
         line = line_time_us or frame.line_time_ns / 1e3
         img = frame.image.astype(np.float64)
         img = img if img.ndim == 2 else img.mean(-1)
-        positions, rising = _band_edges(img.mean(axis=1))
-        if frame.readout.value == "bottom_to_top":
-            positions = (frame.height - 1) - positions
+        positions, rising = _band_edges(readout_order(img.mean(axis=1), frame))
         # Only edges well inside the frame: near the top or bottom row a band edge is ambiguous.
         inner = (positions > 2) & (positions < frame.height - 3)
         base = frame.exposure_start_ns / 1e3 + frame.exposure_ns / 2e3
@@ -134,10 +141,7 @@ def line_time_from_led(frames: list, edge_times_rs_us: np.ndarray, edge_polarity
     for k, frame in enumerate(frames):
         img = frame.image.astype(np.float64)
         img = img if img.ndim == 2 else img.mean(-1)
-        profile = img[:, lit].mean(axis=1)
-        positions, rising = _band_edges(profile)
-        if frame.readout.value == "bottom_to_top":
-            positions, rising = (frame.height - 1) - positions, rising
+        positions, rising = _band_edges(readout_order(img[:, lit].mean(axis=1), frame))
         if len(positions) < 2:
             continue
         same = positions[rising == rising[0]]

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_homography", "plot_line_time", "plot_sync"]
+__all__ = ["plot_calibration", "plot_homography", "plot_line_time", "plot_sync"]
 
 
 def _figure():
@@ -18,16 +19,40 @@ def _figure():
     return plt
 
 
+def plot_calibration(result, rs_size: tuple[int, int], out: str | os.PathLike) -> list[Path]:
+    """The plots of a `calib.calibrate.RigCalibration` beside the calibration file `out` (out.sync.png, ...)."""
+    out = Path(out)
+    written = []
+    if result.sync is not None and result.sync.residuals_us:  # content estimates have no residuals to show
+        plot_sync(result.sync, out.with_suffix(".sync.png"))
+        written.append(out.with_suffix(".sync.png"))
+    if result.line is not None and result.line.rows:  # a line time from the readout records has no points
+        plot_line_time(result.line, out.with_suffix(".line_time.png"))
+        written.append(out.with_suffix(".line_time.png"))
+    if result.homography is not None:
+        plot_homography(result.homography, rs_size, out.with_suffix(".homography.png"))
+        written.append(out.with_suffix(".homography.png"))
+    return written
+
+
 def plot_sync(result, path: str | os.PathLike) -> None:
+    """Residual per pair: against the event-clock time where known (a drift left shows as a slope)."""
     plt = _figure()
     fig, ax = plt.subplots(figsize=(7, 3.5))
     r = np.asarray(result.residuals_us)
-    ax.plot(r, ".", ms=4)
+    at = np.asarray(result.residual_times_us)
+    if len(at) == len(r) and len(r):
+        ax.plot((at - at.min()) / 1e6, r, ".", ms=4)
+        xlabel = "event-clock time of the step (s from the first)"
+    else:
+        ax.plot(r, ".", ms=4)
+        xlabel = "paired frame" if result.method == "triggers" else "paired light step (band and event burst)"
     ax.axhline(0, color="k", lw=0.5)
-    paired = "paired frame" if result.method == "triggers" else "paired light step (band and event burst)"
-    ax.set(xlabel=paired, ylabel="residual (us)",
+    steps = ", ".join(f"{v} {k}" for k, v in result.steps.items()) if result.steps else \
+        f"{len(result.unpaired_frames)} unpaired frames"
+    ax.set(xlabel=xlabel, ylabel="residual (us)",
            title=f"time sync ({result.method}): drift {result.drift_ppm:.2f} ppm, RMS {result.residual_rms_us:.2f} us, "
-                 f"{len(result.unpaired_frames)} unpaired frames")
+                 f"{result.pairs} pairs ({steps})")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -15,36 +15,61 @@ offset with the highest correlation wins (drift is taken as zero).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
 from calib.errors import CalibrationError
+from drivers.sim.clock import EventToRSClock
 
-__all__ = ["SyncResult", "refine_sync_per_pixel", "sync_from_bands", "sync_from_content", "sync_from_host_clock",
-           "sync_from_triggers"]
+__all__ = ["SyncMethod", "SyncResult", "refine_sync_per_pixel", "sync_from_bands", "sync_from_content",
+           "sync_from_host_clock", "sync_from_triggers"]
+
+
+class SyncMethod(StrEnum):
+    """How a clock model was found (a StrEnum: it prints and stores as its value)."""
+
+    TRIGGERS = "triggers"  # ExposureActive edges in the event stream: under 1 us
+    LIGHT_STEPS = "light steps"  # every board blink and LED edge, offset and drift: tens of us
+    BANDS = "bands"  # LED bands against event bursts around the host clock, offset only: about 0.2 ms
+    CONTENT_PER_PIXEL = "content-per-pixel"  # frame change against events through the homography: ms
+    CONTENT = "content"  # frame change against event activity per row band: tens of ms
+    HOST_CLOCK = "host clock"  # arrival times on the host: the difference of two latencies, ms
 
 
 @dataclass
 class SyncResult:
-    """t_rs_us = scale * t_event_us + offset_us."""
+    """t_rs_us = scale * t_event_us + offset_us (`clock`), how it was found, and its residuals."""
 
     scale: float
     offset_us: float
-    method: str
+    method: SyncMethod
     pairs: int = 0
     residual_rms_us: float = 0.0
     unpaired_frames: list[int] = field(default_factory=list)
     unpaired_triggers: int = 0
     exposure_active_us: float | None = None
     residuals_us: list[float] = field(default_factory=list)
+    # Event-clock time of each residual (us), for the plot; empty when they have no time order.
+    residual_times_us: list[float] = field(default_factory=list)
+    # Without a trigger wire, the LED fit's row-0 offset moved into the clock (`fold_row0_offset`).
+    row0_folded: bool = False
+    # Light steps paired, by source ("board", "led"), for the report.
+    steps: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def clock(self) -> EventToRSClock:
+        return EventToRSClock(self.scale, self.offset_us)
 
     @property
     def drift_ppm(self) -> float:
-        return (1.0 / self.scale - 1.0) * 1e6
+        return self.clock.drift_ppm
 
     def to_dict(self) -> dict:
         out = asdict(self)
+        out["method"] = str(self.method)
         out.pop("residuals_us")
+        out.pop("residual_times_us")
         return out
 
 
@@ -110,7 +135,7 @@ def sync_from_triggers(frame_start_ns: np.ndarray, frame_ids: np.ndarray, trigge
         widths = falling[nxt[valid]] - rising[valid]
         widths = widths[widths < 0.9 * period]
         high = float(np.median(widths) * scale) if len(widths) else None
-    return SyncResult(scale=scale, offset_us=offset, method="triggers", pairs=int((match >= 0).sum()),
+    return SyncResult(scale=scale, offset_us=offset, method=SyncMethod.TRIGGERS, pairs=int((match >= 0).sum()),
                       residual_rms_us=float(np.sqrt(np.mean(residual**2))) if len(residual) else 0.0,
                       unpaired_frames=[int(i) for i in frame_ids[~paired]],
                       unpaired_triggers=int((match < 0).sum()), exposure_active_us=high,
@@ -130,7 +155,7 @@ def sync_from_host_clock(frames: list, packet_host_us: np.ndarray, packet_end_us
         return None
     a = float(np.median(np.asarray(packet_host_us) - np.asarray(packet_end_us)))
     b = float(np.median(frame_host - frame_end))
-    return SyncResult(scale=1.0, offset_us=a - b, method="host clock", pairs=int(min(len(frame_host),
+    return SyncResult(scale=1.0, offset_us=a - b, method=SyncMethod.HOST_CLOCK, pairs=int(min(len(frame_host),
                                                                                       len(packet_host_us))))
 
 
@@ -190,7 +215,7 @@ def sync_from_content(frames: list, event_times_us: np.ndarray, event_rows: np.n
     for step in (period / 32, period / 128, period / 512, period / 2048):
         fine = best + np.arange(-8, 9) * step
         best_score, best = max((score(o, flipped), o) for o in fine)
-    return SyncResult(scale=1.0, offset_us=float(best), method="content", pairs=len(lo_t),
+    return SyncResult(scale=1.0, offset_us=float(best), method=SyncMethod.CONTENT, pairs=len(lo_t),
                       residual_rms_us=0.0)
 
 
@@ -264,7 +289,7 @@ def refine_sync_per_pixel(frames: list, cd: np.ndarray, homography_event_to_rs: 
     for step, width in ((exposure_us / 4 + 100.0, half), (20.0, exposure_us / 4 + 200.0), (2.0, 25.0)):
         grid = best + np.arange(-width, width + step / 2, step)
         best = float(grid[int(np.argmax([score(o) for o in grid]))])
-    return SyncResult(scale=1.0, offset_us=best, method="content-per-pixel", pairs=len(frames) - 1,
+    return SyncResult(scale=1.0, offset_us=best, method=SyncMethod.CONTENT_PER_PIXEL, pairs=len(frames) - 1,
                       residual_rms_us=0.0)
 
 
@@ -303,5 +328,5 @@ def sync_from_bands(band_times_rs_us: np.ndarray, band_polarity: np.ndarray, edg
         raise CalibrationError("light steps in the frames and in the events do not line up")
     offset = float(np.median(agree))
     residual = agree - offset
-    return SyncResult(scale=1.0, offset_us=offset, method="bands", pairs=int(len(agree)),
+    return SyncResult(scale=1.0, offset_us=offset, method=SyncMethod.BANDS, pairs=int(len(agree)),
                       residual_rms_us=float(np.sqrt(np.mean(residual**2))), residuals_us=residual.tolist())

@@ -15,15 +15,14 @@ from calib import calibrate as cal
 from calib.errors import CalibrationError
 from calib.line_time import led_edges, line_time_from_led
 from calib.time_sync import refine_sync_per_pixel, sync_from_content, sync_from_triggers
-from drivers.interface import decode_packets
+from drivers.interface import ReadoutDirection, decode_packets
 from drivers.sim import ClockModel, EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig, SyncConfig
 from rig.cli import main
 from rig.simulate import simulate_session
 
 
 def _truth_rs_us(clock: ClockModel, t_event_us: float) -> float:
-    # event_us = a * rs_ns + b  =>  rs_us = (event_us - b) / a / 1000
-    return (t_event_us - clock.ev_at_rs_zero) / clock.ev_per_rs / 1000
+    return float(clock.event_to_rs.rs_us(t_event_us))
 
 
 def _simulate(config: SimConfig, seconds: float):
@@ -96,11 +95,12 @@ def test_line_time_from_blinking_led():
 
 @pytest.fixture(scope="module")
 def calibration_session(tmp_path_factory):
+    """The demo's calibration session (its rig, seed and length), so its figures are what this file checks."""
+    from rig.demo import CALIBRATION_RIG, CALIBRATION_SECONDS
+
     path = tmp_path_factory.mktemp("cal") / "calibration.mcap"
-    config = SimConfig(rs=dataclasses.replace(RSCameraConfig(), exposure_ns=150_000),
-                       scene=SceneConfig(name="calibration"), seed=5)
-    simulate_session(path, config, 7.0, truth_per_frame=0)
-    return path, SimRig(config)
+    simulate_session(path, CALIBRATION_RIG, CALIBRATION_SECONDS, truth_per_frame=0)
+    return path, SimRig(CALIBRATION_RIG)
 
 
 def test_homography_meets_the_target_with_the_mirror_flip(calibration_session):
@@ -125,23 +125,43 @@ def test_homography_meets_the_target_with_the_mirror_flip(calibration_session):
     assert rms_covered <= 0.2 and rms_frame <= 0.2
 
 
-def test_calibrate_all_without_trigger_wire(tmp_path, capsys):
-    # No ExposureActive wire: the host clock gives the offset to a few ms, the blinking LED's bands against
-    # its event bursts pin it to about a line time, and the LED fit's row-0 offset goes into the clock.
+# Issue 21's targets without a trigger wire, on rigs no other test uses (fixed seeds of their own):
+# drift up to +-50 ppm, event sensors from 640x360 to 1280x720, RS line times from 10 to 50 us.
+NO_WIRE_RIGS = [pytest.param(5, 20.0, 40.0, (640, 360), id="20ppm-40us-640x360"),
+                pytest.param(13, -50.0, 10.0, (1280, 720), id="-50ppm-10us-1280x720"),
+                pytest.param(29, 50.0, 50.0, (960, 540), id="+50ppm-50us-960x540")]
+
+
+@pytest.mark.parametrize("seed, drift_ppm, line_us, event_size", NO_WIRE_RIGS)
+def test_calibrate_all_without_trigger_wire(tmp_path, capsys, seed, drift_ppm, line_us, event_size):
+    # No ExposureActive wire: every light step (board blinks, LED edges) seen as a band edge in the
+    # frames and a burst in the events gives offset, drift and line time in one fit.
     path = tmp_path / "untriggered.mcap"
-    config = SimConfig(rs=dataclasses.replace(RSCameraConfig(), exposure_ns=150_000),
-                       scene=SceneConfig(name="calibration"), sync=SyncConfig(enabled=False), seed=5)
+    config = SimConfig(rs=RSCameraConfig(exposure_ns=150_000, line_time_ns=round(line_us * 1000)),
+                       events=EventCameraConfig(width=event_size[0], height=event_size[1]),
+                       clock=ClockModel(drift_ppm=drift_ppm), scene=SceneConfig(name="calibration"),
+                       sync=SyncConfig(enabled=False), seed=seed)
     simulate_session(path, config, 7.0, truth_per_frame=0)
     out = tmp_path / "calib.json"
-    assert main(["calibrate", "all", str(path), "--out", str(out), "--no-plots"]) == 0
-    assert "sync (bands+led)" in capsys.readouterr().out
+    assert main(["calibrate", "all", str(path), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "sync (light steps)" in printed and "board blinks" in printed
+    calibration = load(out)
+    truth = config.clock.event_to_rs
+    t_event = config.clock.ev_us(np.linspace(0.0, 7.0, 71))
+    clock_error = float(np.abs(calibration.clock.rs_us(t_event) - truth.rs_us(t_event)).max())
+    drift_error = abs(calibration.clock.drift_ppm - drift_ppm)
+    line_error = abs(calibration.line_time_us / line_us - 1)
     from rig.demo import calibration_errors
 
-    errors = calibration_errors(load(out), SimRig(config))
-    print(f"\nwithout triggers: sync offset error {errors['sync_offset_error_us']:.0f} us (drift taken as zero), "
-          f"line time {errors['line_time_error_pct']:.4f}%, homography {errors['homography_rms_px']:.3f} px RMS")
-    assert errors["sync_offset_error_us"] <= 1000 and errors["line_time_error_pct"] <= 0.2
-    assert errors["homography_rms_px"] <= 0.2
+    homography = calibration_errors(calibration, SimRig(config))["homography_rms_px"]
+    sync = calibration.extra["residuals"]["sync"]
+    print(f"\nwithout the wire ({drift_ppm:+.0f} ppm, {line_us:.0f} us, events {event_size[0]}x{event_size[1]}): "
+          f"clock error {clock_error:.1f} us at most over the 7 s, drift {drift_error:.3f} ppm off, line time "
+          f"{line_error:.4%} off, homography {homography:.3f} px RMS; {sync['pairs']} light steps {sync['steps']}, "
+          f"residual RMS {sync['residual_rms_us']:.2f} us")
+    assert clock_error <= 100 and drift_error <= 2 and line_error <= 5e-4 and homography <= 0.2
+    assert out.with_suffix(".sync.png").stat().st_size > 1000
 
 
 def test_calibrate_all_end_to_end(calibration_session, tmp_path, capsys):
@@ -159,30 +179,61 @@ def test_calibrate_all_end_to_end(calibration_session, tmp_path, capsys):
     assert "sync (triggers)" in printed and "line time" in printed and "homography" in printed
 
 
-def test_calibrate_all_on_an_imported_session(calibration_session, tmp_path):
-    """Frames as PNG + CSV and events as a RAW file, as other programs would leave them."""
-    path, _ = calibration_session
+def _import_capture(path, tmp_path, *, until_tau_s: float | None = None, clock: ClockModel | None = None):
+    """Frames as PNG + CSV and events as a RAW file, as other programs would leave them, brought in with
+    `rig import` (only what was recorded before `until_tau_s` of true time, when given)."""
     from drivers.session.reader import SessionReader
 
     frames_dir = tmp_path / "frames"
     frames_dir.mkdir()
     rows = ["frame,exposure_start_us,exposure_us,line_time_us"]
     with SessionReader(path) as s:
-        for f in s.frames():
-            name = f"frame_{f.frame_id:05d}.png"
-            cv2.imwrite(str(frames_dir / name), f.image)
-            rows.append(f"{name},{f.exposure_start_ns // 1000},{f.exposure_ns // 1000},{f.line_time_ns / 1000}")
+        frames = list(s.frames())
         decoded = list(decode_packets(s.packets()))
-    (tmp_path / "times.csv").write_text("\n".join(rows) + "\n")
     cd = np.concatenate([d.cd for d in decoded])
     tr = np.concatenate([d.triggers for d in decoded])
+    if until_tau_s is not None:
+        frames = [f for f in frames if f.readout_end_ns < clock.rs_ns(until_tau_s)]
+        cd, tr = cd[cd["t"] < clock.ev_us(until_tau_s)], tr[tr["t"] < clock.ev_us(until_tau_s)]
+    for f in frames:
+        name = f"frame_{f.frame_id:05d}.png"
+        cv2.imwrite(str(frames_dir / name), f.image)
+        rows.append(f"{name},{f.exposure_start_ns // 1000},{f.exposure_ns // 1000},{f.line_time_ns / 1000}")
+    (tmp_path / "times.csv").write_text("\n".join(rows) + "\n")
     drivers.write_raw(tmp_path / "events.raw", cd, tr, width=640, height=360)
     session = tmp_path / "imported.mcap"
     assert main(["import", "--events", str(tmp_path / "events.raw"), "--frames", str(frames_dir),
                  "--frame-times", str(tmp_path / "times.csv"), "--out", str(session)]) == 0
+    return session
+
+
+def test_calibrate_all_on_an_imported_session(calibration_session, tmp_path):
+    path, _ = calibration_session
+    session = _import_capture(path, tmp_path)
     out = tmp_path / "calib.json"
     assert main(["calibrate", "all", str(session), "--out", str(out), "--no-plots"]) == 0
     assert abs(load(out).line_time_us - 40.0) / 40.0 <= 0.002
+
+
+def test_calibrate_all_without_an_led_phase(calibration_session, tmp_path, capsys):
+    """A blinking board only, imported (issue 19): sync and homography from the session, the line time
+    from its readout records with a warning on how to measure it, and the file written."""
+    from drivers.sim.scenes import CALIBRATION_BOARD_S
+
+    path, rig = calibration_session
+    session = _import_capture(path, tmp_path, until_tau_s=CALIBRATION_BOARD_S - 0.05, clock=rig.config.clock)
+    out = tmp_path / "calib.json"
+    assert main(["calibrate", "all", str(session), "--out", str(out), "--no-plots"]) == 0
+    printed = capsys.readouterr().out
+    assert "warning: no blinking LED" in printed and "rig calibrate line-time" in printed
+    assert "line time from readout records" in printed and "sync from trigger edges" in printed
+    calibration = load(out)
+    assert calibration.line_time_us == pytest.approx(40.0)
+    assert calibration.extra["sources"]["line_time"].startswith("readout records")
+    from rig.demo import calibration_errors
+
+    errors = calibration_errors(calibration, rig)
+    assert errors["sync_offset_error_us"] <= 5 and errors["homography_rms_px"] <= 0.2
 
 
 def test_board_image_command(tmp_path):
@@ -261,3 +312,72 @@ def test_mapping_gives_every_rs_pixel_one_event_pixels_stream(scale):
     interior = hits[2:-2, 2:-2]
     assert interior.min() == 1 and interior.max() == 1
     assert np.all(np.diff(mapped["t"]) >= 0)  # order kept
+
+
+def test_event_xy_to_rs_is_the_homography_applied():
+    h = np.array([[-0.93, 0.02, 610.0], [0.01, 0.95, -3.0], [2e-5, -1e-5, 1.0]])
+    calibration = Calibration(rs_size=(640, 360), event_size=(640, 360), homography_event_to_rs=h)
+    x, y = np.meshgrid(np.arange(0, 640, 37.5), np.arange(0, 360, 41.0))
+    p = h @ np.stack([x.ravel(), y.ravel(), np.ones(x.size)])
+    rx, ry = calibration.event_xy_to_rs(x, y)
+    assert rx.shape == x.shape
+    np.testing.assert_allclose(rx.ravel(), p[0] / p[2], atol=1e-9)
+    np.testing.assert_allclose(ry.ravel(), p[1] / p[2], atol=1e-9)
+
+
+def test_board_stays_lit_until_its_own_next_falling_burst():
+    # Blinks by hand: each lit time differs, so each view's frames are chosen within its own blink.
+    times = np.array([0.0, 90e3, 300e3, 480e3, 560e3])
+    polarity = np.array([1, 0, 1, 0, 1])
+    assert cal._board_on_us((times, polarity), 0.0) == 90e3
+    assert cal._board_on_us((times, polarity), 300e3) == 180e3
+    assert cal._board_on_us((times, polarity), 560e3) == pytest.approx(135e3)  # after the last: the median
+
+
+def test_light_step_fit_survives_missed_and_spurious_steps():
+    from calib.light_steps import RSSteps, fit_light_steps
+
+    rng = np.random.default_rng(4)
+    n = 120
+    truth_scale, truth_offset, line = 1 + 37e-6, -15_500_000.0, 26.0
+    rows = rng.uniform(5, 350, n)
+    t_rs = np.sort(rng.uniform(1e6, 8e6, n))
+    steps = RSSteps(base_us=t_rs - line * rows, row=rows, polarity=rng.integers(0, 2, n), frame=np.arange(n),
+                    y=rows, x_lo=np.zeros(n), x_hi=np.full(n, 639.0))
+    event_us = (t_rs - truth_offset) / truth_scale + rng.normal(0, 3.0, n)
+    event_us[::9] = np.nan  # missed: no burst found
+    event_us[5::13] += rng.uniform(-1500, 1500, len(event_us[5::13]))  # spurious: a burst that is not this step
+    scale, offset, fitted_line, kept = fit_light_steps(steps, event_us, 25.0, fit_line_time=True)
+    assert abs((1 / scale - 1) - (1 / truth_scale - 1)) * 1e6 < 0.5
+    assert abs(fitted_line / line - 1) < 5e-4
+    mid = 4.5e6
+    assert abs(scale * mid + offset - (truth_scale * mid + truth_offset)) < 5
+    assert not kept[::9].any() and not kept[5::13].any()
+
+
+def test_irregular_blink_edges_fall_at_every_phase_of_the_frames():
+    from drivers.sim.motion import IrregularBlink
+
+    blink = IrregularBlink(hz=4.0, low=0.1, seed=3, duration_s=20)
+    edges = blink.discontinuities(0.0, 20.0)
+    assert 150 < len(edges) < 170 and np.all(np.diff(edges) > 0.5 / 4 * 0.69)
+    phase = np.mod(edges, 0.05) / 0.05  # against 20 fps
+    assert np.histogram(phase, bins=5, range=(0, 1))[0].min() > 15
+    assert blink.gains(np.array([0.0, edges[0] + 1e-6, edges[1] + 1e-6])).tolist() == [1.0, 0.1, 1.0]
+
+
+def test_line_time_reading_bottom_to_top():
+    # Read bottom-up, a rising light edge is a falling row profile: polarity must follow the readout.
+    line_ns = 31_700
+    config = SimConfig(rs=RSCameraConfig(width=320, height=240, line_time_ns=line_ns, exposure_ns=150_000,
+                                         readout=ReadoutDirection.BOTTOM_TO_TOP),
+                       events=EventCameraConfig(width=320, height=240), scene=SceneConfig(name="led", led_hz=170.0),
+                       seed=8)
+    _, frames, cd, triggers = _simulate(config, 0.6)
+    sync = sync_from_triggers(np.array([f.exposure_start_ns for f in frames]),
+                              np.array([f.frame_id for f in frames]), triggers)
+    times, polarity = led_edges(cd)
+    result = line_time_from_led(frames, sync.scale * times + sync.offset_us, polarity)
+    print(f"\nline time read bottom to top: {result.line_time_us:.4f} us against {line_ns / 1e3} us, "
+          f"row-0 offset {result.row0_offset_us:.1f} us, {result.edges_used} edges")
+    assert abs(result.line_time_us / (line_ns / 1e3) - 1) <= 0.002 and abs(result.row0_offset_us) < 20

@@ -5,6 +5,10 @@ camera's (us, with an offset and a drift in ppm), and the host's (ns). The RS ca
 ExposureActive output drives the event camera's Trigger In: a rising edge when the first row
 starts exposing and a falling edge when it stops (or when the last row stops, for cameras whose
 signal spans the whole readout), time-stamped on the event clock with some jitter.
+
+`EventToRSClock` is the one clock model of the project, t_rs = scale * t_event + offset_us: the
+simulator's truth (`ClockModel.event_to_rs`), a time sync's result and the calibration file's
+`clock` all use it (it lives here, at the bottom layer, so calibration can import it).
 """
 
 from __future__ import annotations
@@ -13,7 +17,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ClockModel", "SyncConfig", "trigger_edges"]
+__all__ = ["ClockModel", "EventToRSClock", "SyncConfig", "trigger_edges"]
+
+
+@dataclass(frozen=True)
+class EventToRSClock:
+    """t_rs_us = scale * t_event_us + offset_us (both clocks count microseconds)."""
+
+    scale: float = 1.0
+    offset_us: float = 0.0
+
+    def rs_us(self, t_event_us: np.ndarray | float) -> np.ndarray:
+        """Event-clock microseconds -> RS-clock microseconds."""
+        return self.scale * np.asarray(t_event_us, np.float64) + self.offset_us
+
+    def event_us(self, t_rs_us: np.ndarray | float) -> np.ndarray:
+        """RS-clock microseconds -> event-clock microseconds."""
+        return (np.asarray(t_rs_us, np.float64) - self.offset_us) / self.scale
+
+    @property
+    def drift_ppm(self) -> float:
+        """How much faster the event clock runs than the RS clock, in parts per million."""
+        return (1.0 / self.scale - 1.0) * 1e6
 
 
 @dataclass(frozen=True)
@@ -38,6 +63,12 @@ class ClockModel:
     def ev_at_rs_zero(self) -> float:
         """b in event_us = a * rs_ns + b."""
         return self.ev_offset_us - self.ev_per_rs * self.rs_offset_ns
+
+    @property
+    def event_to_rs(self) -> EventToRSClock:
+        """The truth in the shared clock model: t_rs_us = scale * t_event_us + offset_us."""
+        scale = 1.0 / (self.ev_per_rs * 1000)
+        return EventToRSClock(scale=scale, offset_us=-self.ev_at_rs_zero * scale)
 
     def rs_ns(self, tau: np.ndarray | float) -> np.ndarray | int:
         value = self.rs_offset_ns + np.rint(np.asarray(tau, np.float64) * 1e9).astype(np.int64)

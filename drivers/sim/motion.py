@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Blink", "Constant", "Gate", "PoseSequence", "SmoothMotion", "placement"]
+__all__ = ["Blink", "Constant", "Gate", "IrregularBlink", "PoseSequence", "SmoothMotion", "placement"]
 
 
 def placement(texture_shape: tuple[int, ...], image_size: tuple[int, int], *, scale: float = 1.0,
@@ -113,6 +113,37 @@ class Blink:
         return edges[(edges > t0) & (edges <= t1)]
 
 
+@dataclass(frozen=True, eq=False)
+class IrregularBlink:
+    """A square wave whose half periods each vary by up to +-`spread` around 1 / (2 hz), seeded.
+
+    A monitor toggled by a slideshow or by hand is never locked to a camera's frame rate, so its
+    edges fall at every phase of the frames (a strict `Blink` at 4 Hz against 20 fps always misses
+    the readouts). `high` from t = 0 until the first edge, then `low`, and so on.
+    """
+
+    hz: float
+    low: float = 0.0
+    high: float = 1.0
+    spread: float = 0.3
+    seed: int = 0
+    duration_s: float = 3600.0
+
+    def __post_init__(self) -> None:
+        rng = np.random.default_rng([self.seed, 77])
+        n = int(np.ceil(2 * self.hz * self.duration_s / (1 - self.spread))) + 2
+        halves = 0.5 / self.hz * (1 + rng.uniform(-self.spread, self.spread, n))
+        object.__setattr__(self, "_edges", np.cumsum(halves))
+
+    def gains(self, times: np.ndarray) -> np.ndarray:
+        passed = np.searchsorted(self._edges, np.asarray(times, np.float64), side="right")
+        return np.where(passed % 2 == 0, self.high, self.low)
+
+    def discontinuities(self, t0: float, t1: float) -> np.ndarray:
+        lo, hi = np.searchsorted(self._edges, [t0, t1], side="right")
+        return self._edges[lo:hi]
+
+
 @dataclass(frozen=True)
 class Constant:
     """No intensity change."""
@@ -130,7 +161,7 @@ class Constant:
 class Gate:
     """Another modulation, but only within [start_s, end_s): the layer is dark outside (scene sequences)."""
 
-    inner: Blink | Constant
+    inner: Blink | IrregularBlink | Constant
     start_s: float = 0.0
     end_s: float = float("inf")
 

@@ -76,7 +76,8 @@ def render_rs_image(scene: Scene, config: RSCameraConfig, t0_s: float) -> np.nda
     rows = t0_s + config.row_offsets_ns() * 1e-9
     exposure = config.exposure_ns * 1e-9
     samples = config.blur_samples or max(1, min(32, math.ceil(scene.max_speed() * exposure / 0.5)))
-    if not config.blur_samples and len(scene.discontinuities(rows[0], rows[-1] + exposure)):
+    # rows.min(): read bottom-to-top, the first image row is the last one exposed.
+    if not config.blur_samples and len(scene.discontinuities(rows.min(), rows.max() + exposure)):
         samples = max(samples, 32)  # a blink inside an exposure: integrate it finely, it makes the bands
     acc = None
     for k in range(samples):

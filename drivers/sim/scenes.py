@@ -10,7 +10,7 @@
 | static | nothing | zero-event check |
 | charuco | a blinking ChArUco board on a monitor, in several poses | homography calibration |
 | led | a vertical stripe of wall lit by a blinking LED | line-time calibration |
-| calibration | the charuco board for 6 s, then the LED | `rig calibrate all` in one session |
+| calibration | the board for 6 s (poses over the field, unlocked blinks), then the LED | `rig calibrate all` |
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from drivers.sim.motion import Blink, Gate, PoseSequence, SmoothMotion, placement
+from drivers.sim.motion import Blink, Gate, IrregularBlink, PoseSequence, SmoothMotion, placement
 from drivers.sim.scene import BladeLayer, Scene, TextureLayer
 from drivers.sim.textures import TEXTURES, charuco_board_image, load_texture
 
@@ -109,8 +109,12 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
         layers = _led_layers(size, Blink(hz=led_hz, low=0.45, high=1.0), left=0.46)
         params["led_hz"] = led_hz
     else:  # calibration: the board in six poses for 6 s, then the LED, in one session
-        board_layers, poses = _charuco_layers(size, rng, board, Gate(
-            Blink(hz=blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE), 0.0, CALIBRATION_BOARD_S))
+        # Toggled as a person or a slideshow would, never locked to the frame rate: every blink
+        # edge then falls somewhere in the frames, and some inside readouts (light steps to sync on).
+        blink = IrregularBlink(hz=blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE, seed=seed,
+                               duration_s=CALIBRATION_BOARD_S + 1)
+        board_layers, poses = _charuco_layers(size, rng, board, Gate(blink, 0.0, CALIBRATION_BOARD_S),
+                                              cover_field=True)
         led = _led_layers(size, Gate(Blink(hz=led_hz, low=0.45, high=1.0), CALIBRATION_BOARD_S), left=0.02)
         layers = (*board_layers, led[1])
         params.update(blink_hz=blink_hz, board=board or {}, poses=poses, hold_s=1.0, led_hz=led_hz,
@@ -139,14 +143,20 @@ _MONITOR_BLACK, _MONITOR_WHITE = 0.05, 0.9
 CALIBRATION_BOARD_S = 6.0  # the calibration scene shows the board this long, then the LED
 
 
-def _charuco_layers(size, rng, board, blink) -> tuple[tuple[TextureLayer, ...], list]:
-    """A monitor in six 1 s poses whose board whites alternate with the monitor's (unchanging) black."""
+def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False) -> tuple[tuple[TextureLayer, ...], list]:
+    """A monitor in six 1 s poses whose board whites alternate with the monitor's (unchanging) black.
+
+    With `cover_field`, the poses go to the cells of a 3x2 grid over the field (in random order, a
+    little off each cell's extreme), as a calibration guide would have a person do: the corners of
+    the frame are then measured, not extrapolated.
+    """
     w, h = size
     center = ((w - 1) / 2, (h - 1) / 2)
     board_img = charuco_board_image(**(board or {}), size=(600, 900))
     fit = 0.8 * h / board_img.shape[0]  # board height is 80% of the frame at scale 1
     poses = []
-    for _ in range(6):
+    cells = rng.permutation([(cx, cy) for cy in (-1, 1) for cx in (-1, 0, 1)]) if cover_field else None
+    for k in range(6):
         tilt = np.array([[1, 0, 0], [0, 1, 0], [rng.uniform(-4e-4, 4e-4), rng.uniform(-4e-4, 4e-4), 1]])
         angle, scale = rng.uniform(-0.25, 0.25), fit * rng.uniform(0.55, 0.8)
         c, s = scale * np.cos(angle), scale * np.sin(angle)
@@ -154,8 +164,9 @@ def _charuco_layers(size, rng, board, blink) -> tuple[tuple[TextureLayer, ...], 
         # Spread the poses over the field, as a person covering the view would (the board stays inside).
         reach_x = max(0.0, (w - 1.1 * scale * board_img.shape[1]) / 2)
         reach_y = max(0.0, (h - 1.1 * scale * board_img.shape[0]) / 2)
-        shift = np.array([[1, 0, center[0] + rng.uniform(-1, 1) * reach_x],
-                          [0, 1, center[1] + rng.uniform(-1, 1) * reach_y], [0, 0, 1]])
+        where = cells[k] * rng.uniform(0.85, 1.0, 2) if cover_field else rng.uniform(-1, 1, 2)
+        shift = np.array([[1, 0, center[0] + where[0] * reach_x],
+                          [0, 1, center[1] + where[1] * reach_y], [0, 0, 1]])
         to_origin = np.array([[1, 0, -(board_img.shape[1] - 1) / 2], [0, 1, -(board_img.shape[0] - 1) / 2],
                               [0, 0, 1]])
         poses.append(shift @ rot @ tilt @ to_origin)

@@ -55,59 +55,41 @@ def _plot(args, name: str) -> Path | None:
     return None if args.no_plots else args.out.with_suffix(f".{name}.png")
 
 
-def _known_homography(out: Path, data):
-    """The homography already in the calibration file being updated, if it is for this rig's sizes."""
-    from calib.calibration import load
-
-    if not out.exists():
-        return None
-    calibration = load(out)
-    same_rig = tuple(calibration.rs_size) == data.rs_size and tuple(calibration.event_size) == data.event_size
-    return calibration.homography_event_to_rs if same_rig else None
-
-
 def run_step(args: argparse.Namespace) -> int:
     from calib import calibrate as cal
-    from calib import plots
     from calib.homography import BoardSpec
 
     data = cal.load_session_data(args.session)
-    sync = line = homography = None
-    known = _known_homography(args.out, data)
-    if args.step in ("sync", "all", "line-time", "homography"):
-        sync = cal.calibrate_sync(data, channel=args.channel, homography_event_to_rs=known)
-        if sync.method == "content" and args.step == "all":
-            # No triggers: the board gives the homography from the coarse sync (its poses are held
-            # still for a second), and the homography then refines the sync pixel by pixel.
-            homography, _ = cal.calibrate_homography(data, sync, board=BoardSpec.parse(args.board),
-                                                     method=args.method)
-            sync = cal.calibrate_sync(data, homography_event_to_rs=homography.homography_event_to_rs)
-        print(f"sync ({sync.method}): t_rs = {sync.scale:.9f} * t_event + {sync.offset_us:.1f} us; "
-              f"drift {sync.drift_ppm:.3f} ppm; {sync.pairs} pairs, residual RMS {sync.residual_rms_us:.2f} us; "
-              f"unpaired frames {sync.unpaired_frames or 'none'}, unpaired edges {sync.unpaired_triggers}")
-        if sync.residuals_us and (path := _plot(args, "sync")):  # content estimates have no residuals to show
-            plots.plot_sync(sync, path)
-    if args.step in ("line-time", "all"):
-        line = cal.calibrate_line_time(data, sync)
-        if args.step == "all" and sync.method != "triggers":
-            sync, line = cal.fold_row0_offset(sync, line)
-            print(f"sync ({sync.method}): offset {sync.offset_us:.1f} us after the LED fit")
+    existing = cal.existing_calibration(args.out, data)  # refused now if it is another rig's, not after the work
+    parts = cal.PARTS if args.step == "all" else (args.step.replace("-", "_"),)
+    result = cal.calibrate_rig(data, parts=parts, board=BoardSpec.parse(args.board), method=args.method,
+                               channel=args.channel,
+                               known_homography=existing.homography_event_to_rs if existing else None)
+    for warning in result.warnings:
+        print(f"warning: {warning}")
+    sync, line, homography = result.sync, result.line, result.homography
+    print(f"sync ({sync.method}): t_rs = {sync.scale:.9f} * t_event + {sync.offset_us:.1f} us; "
+          f"drift {sync.drift_ppm:.3f} ppm; {sync.pairs} pairs, residual RMS {sync.residual_rms_us:.2f} us; "
+          f"unpaired frames {sync.unpaired_frames or 'none'}, unpaired edges {sync.unpaired_triggers}")
+    if line is not None and "line_time" in parts:
         print(f"line time: {line.line_time_us:.4f} us (row-0 offset {line.row0_offset_us:.2f} us) from "
-              f"{line.edges_used} LED edges, residual {line.residual_rms_rows:.3f} rows")
+              f"{line.edges_used} edges, residual {line.residual_rms_rows:.3f} rows")
         if line.disagreement is not None and abs(line.disagreement) > 0.01:
             print(f"warning: the camera reports {line.reported_line_time_us:.4f} us, {line.disagreement:+.1%} off "
                   "the measurement; the measured value is used")
-        if path := _plot(args, "line_time"):
-            plots.plot_line_time(line, path)
-    if args.step in ("homography", "all"):
-        homography, used = cal.calibrate_homography(data, sync, board=BoardSpec.parse(args.board),
-                                                    method=args.method)
-        print(f"homography: {homography.inliers}/{homography.correspondences} corners from {len(used)} board views, "
-              f"RMS transfer {homography.rms_px:.3f} px, mirrored={homography.mirrored}")
-        if path := _plot(args, "homography"):
-            plots.plot_homography(homography, data.rs_size, path)
-    # A step on its own records only its part; sync is always computed as other steps need it.
-    keep_sync = args.step in ("sync", "all")
-    cal.update_calibration(args.out, data, sync=sync if keep_sync else None, line=line, homography=homography)
-    print(f"wrote {args.out}")
+    if homography is not None and "homography" in parts:
+        print(f"homography: {homography.inliers}/{homography.correspondences} corners from "
+              f"{len(result.board_views)} board views, RMS transfer {homography.rms_px:.3f} px, "
+              f"mirrored={homography.mirrored}")
+    kept = cal.RigCalibration(sync=sync if "sync" in parts else None,
+                              line=line if "line_time" in parts else None,
+                              homography=homography if "homography" in parts else None,
+                              sources={k: v for k, v in result.sources.items() if k in parts})
+    if not args.no_plots:
+        from calib import plots
+
+        plots.plot_calibration(kept, data.rs_size, args.out)
+    kept.save(args.out, data)
+    print(f"wrote {args.out}; " + "; ".join(f"{part.replace('_', ' ')} from {source}"
+                                          for part, source in kept.sources.items()))
     return 0

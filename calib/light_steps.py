@@ -1,0 +1,282 @@
+"""Light steps: moments the view changes brightness at once (board blinks, LED edges, monitor flashes),
+seen by both cameras: the sync without a trigger wire, offset and drift.
+
+RS side: a step during a frame's readout splits the frame: the rows read before it saw one level,
+the rows read after it the other. Per pixel, the two levels are the lowest and highest values over
+a few neighbouring frames; per row, the median fraction between them, over the pixels that blink,
+is a profile from 0 to 1 whose half-way crossing (to a fraction of a row) is the row whose
+mid-exposure is the step: t_rs = start + E / 2 + L * row, row counted in readout order. An LED
+whose period divides the frame period looks the same in every frame; there the frame's own row
+profile over its lit columns is used.
+
+Event side: a step is a burst of ON (or OFF) events; its time is the median over pixels of each
+pixel's first event of the burst (a pixel's later events trail by its refractory period). With a
+homography, only the event pixels that see the RS region where the edge was found count, so a
+monitor that scans out from top to bottom is timed where the RS camera saw it.
+
+Fit: every RS step is paired with the burst around its predicted event time, and one least-squares
+fit gives t_rs = scale * t_event + offset (and, with an LED in the session, the line time L too);
+steps without a burst (missed) or off the line (spurious) are dropped over a few rounds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from calib.errors import CalibrationError
+from calib.line_time import LineTimeResult, led_edges, readout_order
+from calib.time_sync import SyncMethod, SyncResult
+
+__all__ = ["RSSteps", "event_step_times", "fit_light_steps", "rs_light_steps", "split_bursts",
+           "sync_from_light_steps"]
+
+_NEIGHBOURS = 4  # frames each side that give a pixel's two levels
+_MIN_LEVEL_SPAN = 0.12  # of full scale: a pixel whose levels differ less does not blink
+_REGION_ROWS = 16  # RS rows each side of an edge whose event pixels time its burst
+_FAST_BURSTS_S = 0.05  # same-polarity bursts closer than this are an LED's; a blinking monitor is slower
+
+
+@dataclass
+class RSSteps:
+    """Light steps found in RS frames (one entry per step)."""
+
+    base_us: np.ndarray  # the frame's exposure start + E / 2, RS clock (us)
+    row: np.ndarray  # readout position of the edge (sub-row): t_rs = base + L * row
+    polarity: np.ndarray  # 1: light on, 0: off
+    frame: np.ndarray  # index into the frames given
+    y: np.ndarray  # image row of the edge
+    x_lo: np.ndarray  # image columns of the pixels that showed it
+    x_hi: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.base_us)
+
+
+def split_bursts(cd: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Event bursts (whole-view light steps) split into fast ones (an LED) and slow ones (the monitor)."""
+    times, polarity = led_edges(cd, bin_us=200, min_fraction=0.2)
+    gaps = np.full(len(times), np.inf)
+    for pol in (0, 1):
+        idx = np.flatnonzero(polarity == pol)
+        if len(idx) > 1:
+            d = np.diff(times[idx])
+            gaps[idx] = np.minimum(np.r_[np.inf, d], np.r_[d, np.inf])
+    fast = gaps < _FAST_BURSTS_S * 1e6
+    return {"led": (times[fast], polarity[fast]), "board": (times[~fast], polarity[~fast])}
+
+
+def _same_polarity_gap(times: np.ndarray, polarity: np.ndarray) -> float:
+    """Median time between consecutive bursts of one polarity (inf with too few)."""
+    gaps = [np.diff(np.sort(times[polarity == pol])) for pol in (0, 1)]
+    gaps = np.concatenate(gaps)
+    return float(np.median(gaps)) if len(gaps) else np.inf
+
+
+def _gray(frame) -> np.ndarray:
+    image = frame.image.astype(np.float32)
+    image = image.mean(axis=2) if image.ndim == 3 else image
+    full = 255.0 if frame.image.dtype == np.uint8 else float((1 << frame.bit_depth) - 1)
+    return image / full
+
+
+def _crossings(profile: np.ndarray, margin: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-row half-way crossings of a 0..1 profile with a clean level `margin` rows on either side."""
+    s = profile - 0.5
+    i = np.flatnonzero(np.isfinite(s[:-1]) & np.isfinite(s[1:]) & ((s[:-1] < 0) != (s[1:] < 0)))
+    i = i[(i - margin >= 0) & (i + 1 + margin < len(profile))]
+    rising = s[i + 1] > 0
+    before, after = profile[i - margin], profile[i + 1 + margin]
+    clean = np.where(rising, (before < 0.2) & (after > 0.8), (before > 0.8) & (after < 0.2))
+    i, rising = i[clean], rising[clean]
+    positions = i + s[i] / (s[i] - s[i + 1])
+    # The ramp is an exposure wide (E / L rows): a line through all of it, not only the two rows
+    # around half way, averages out each row's noise.
+    for n, k in enumerate(i):
+        rows = np.arange(k - margin + 1, k + margin + 1)
+        ramp = rows[np.isfinite(profile[rows]) & (profile[rows] > 0.1) & (profile[rows] < 0.9)]
+        if len(ramp) >= 3:
+            slope, at0 = np.polyfit(ramp, profile[ramp], 1)
+            if abs(slope) > 0 and abs((0.5 - at0) / slope - positions[n]) < 1.0:
+                positions[n] = (0.5 - at0) / slope
+    return positions, rising.astype(int)
+
+
+def rs_light_steps(frames: list) -> RSSteps:
+    """Every light step the frames show as an edge between two levels, located to a fraction of a row."""
+    out: dict[str, list] = {k: [] for k in ("base_us", "row", "polarity", "frame", "y", "x_lo", "x_hi")}
+    if len(frames) < 3:
+        return RSSteps(**{k: np.zeros(0) for k in out})
+    grays = [_gray(f) for f in frames]
+    starts = np.array([f.exposure_start_ns / 1e3 for f in frames])
+    period = float(np.median(np.diff(starts)))
+    h, w = grays[0].shape
+    for k, frame in enumerate(frames):
+        near = [j for j in range(max(0, k - _NEIGHBOURS), min(len(frames), k + _NEIGHBOURS + 1))
+                if abs(starts[j] - starts[k]) <= (_NEIGHBOURS + 0.5) * period]
+        stack = np.stack([grays[j] for j in near])
+        lo, hi = stack.min(axis=0), stack.max(axis=0)
+        span = hi - lo
+        blinking = span > _MIN_LEVEL_SPAN
+        enough = blinking.sum(axis=1) >= max(8, w // 50)
+        if enough.mean() > 0.05:
+            fraction = np.where(blinking, (grays[k] - lo) / np.maximum(span, 1e-6), np.nan)
+            profile = np.full(h, np.nan)
+            profile[enough] = np.nanmedian(fraction[enough], axis=1)
+            # A light step leaves every blinking pixel of a row at the same level; a board moved
+            # to its next pose mixes both levels in one row: such rows are no plateau.
+            close = np.abs(fraction[enough] - profile[enough, None]) < 0.25  # False where not blinking
+            agree = close.sum(axis=1) / blinking[enough].sum(axis=1)
+            profile[np.flatnonzero(enough)[agree < 0.8]] = np.nan
+        else:
+            # Levels that never change from frame to frame (an LED locked to the frame rate): the
+            # frame's own rows, over the columns whose rows differ most.
+            spread = np.percentile(grays[k], 95, axis=0) - np.percentile(grays[k], 5, axis=0)
+            if spread.max() < _MIN_LEVEL_SPAN:
+                continue
+            lit = spread >= 0.5 * spread.max()
+            blinking = np.broadcast_to(lit, grays[k].shape)
+            rows = grays[k][:, lit].mean(axis=1)
+            low, high = np.percentile(rows, 5), np.percentile(rows, 95)
+            if high - low < _MIN_LEVEL_SPAN / 2:
+                continue
+            profile = (rows - low) / (high - low)
+        line_us = frame.line_time_ns / 1e3 if frame.line_time_ns > 0 else 40.0
+        margin = int(np.ceil(frame.exposure_ns / 1e3 / line_us / 2)) + 2
+        positions, rising = _crossings(readout_order(profile, frame), margin)
+        for pos, up in zip(positions, rising, strict=True):
+            y = (h - 1) - pos if frame.readout.value == "bottom_to_top" else pos
+            rows = slice(max(0, int(y) - margin), min(h, int(y) + margin + 2))
+            cols = np.flatnonzero(blinking[rows].any(axis=0))
+            if not len(cols):
+                continue
+            out["base_us"].append(starts[k] + frame.exposure_ns / 2e3)
+            out["row"].append(pos)
+            out["polarity"].append(up)
+            out["frame"].append(k)
+            out["y"].append(y)
+            out["x_lo"].append(cols.min())
+            out["x_hi"].append(cols.max())
+    return RSSteps(**{k: np.asarray(v, np.int64 if k in ("polarity", "frame") else np.float64) for k, v in out.items()})
+
+
+def event_step_times(cd: np.ndarray, steps: RSSteps, predicted_us: np.ndarray, *, window_us: np.ndarray | float,
+                     homography_event_to_rs: np.ndarray | None = None) -> np.ndarray:
+    """Each step's burst time on the event clock (NaN where no burst is within `window_us` of its prediction).
+
+    The median over pixels of each pixel's first event of the step's polarity in the window; with a
+    homography, only the event pixels that see the RS rows and columns where the edge was found.
+    `cd` must be sorted by time.
+    """
+    t = cd["t"]
+    times = np.full(len(steps), np.nan)
+    window = np.broadcast_to(np.asarray(window_us, np.float64), (len(steps),))
+    for i in range(len(steps)):
+        lo, hi = np.searchsorted(t, [predicted_us[i] - window[i], predicted_us[i] + window[i]])
+        burst = cd[lo:hi]
+        burst = burst[burst["p"] == steps.polarity[i]]
+        if homography_event_to_rs is not None and len(burst):
+            xy = np.stack([burst["x"], burst["y"]], axis=1).astype(np.float64)[None]
+            rs = cv2.perspectiveTransform(xy, homography_event_to_rs)[0]
+            inside = ((np.abs(rs[:, 1] - steps.y[i]) <= _REGION_ROWS)
+                      & (rs[:, 0] >= steps.x_lo[i] - 2) & (rs[:, 0] <= steps.x_hi[i] + 2))
+            burst = burst[inside]
+        if len(burst) < 20:
+            continue
+        pixel = burst["y"].astype(np.int64) * 65536 + burst["x"]
+        _, first = np.unique(pixel, return_index=True)  # events are in time order: the first per pixel
+        if len(first) >= 10:
+            times[i] = float(np.median(burst["t"][first]))
+    return times
+
+
+def fit_light_steps(steps: RSSteps, event_us: np.ndarray, line_time_us: float, *, fit_line_time: bool,
+                    fit_drift: bool = True, rounds: int = 4) -> tuple[float, float, float, np.ndarray]:
+    """Least squares t_rs = scale * t_event + offset with t_rs = base + L * row: (scale, offset, L, kept).
+
+    Pairs off the line by more than 4 robust standard deviations (at least 5 us) are dropped and the
+    fit repeated.
+    """
+    kept = np.isfinite(event_us)
+    if kept.sum() < 4:
+        raise CalibrationError(f"only {int(kept.sum())} light steps seen by both cameras; at least 4 are needed")
+    ref = float(np.median(event_us[kept]))
+    scale, offset, line = 1.0, 0.0, line_time_us
+    for _ in range(rounds):
+        e, b, r = event_us[kept] - ref, steps.base_us[kept], steps.row[kept]
+        columns = [np.ones_like(e)] + ([e] if fit_drift else []) + ([-r] if fit_line_time else [])
+        target = b + (0.0 if fit_line_time else line * r) - (0.0 if fit_drift else e)
+        solution = np.linalg.lstsq(np.stack(columns, axis=1), target, rcond=None)[0]
+        offset = float(solution[0])
+        scale = float(solution[1]) if fit_drift else 1.0
+        line = float(solution[-1]) if fit_line_time else line_time_us
+        residual = steps.base_us + line * steps.row - (scale * (event_us - ref) + offset)
+        spread = 1.4826 * np.median(np.abs(residual[kept] - np.median(residual[kept])))
+        good = np.isfinite(residual) & (np.abs(residual - np.median(residual[kept])) <= max(4 * spread, 5.0))
+        if good.sum() < 4 or np.array_equal(good, kept):
+            break
+        kept = good
+    return scale, offset - scale * ref, line, kept
+
+
+def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, line_time_us: float | None = None,
+                          fit_line_time: bool = True, homography_event_to_rs: np.ndarray | None = None,
+                          window_us: float = 1500.0) -> tuple[SyncResult, LineTimeResult | None]:
+    """Offset and drift (and with `fit_line_time` the line time) from every light step in a session.
+
+    Args:
+        frames: the session's RSFrames; cd: its CD events, sorted by time.
+        coarse: a sync good to well under `window_us` (the LED bands against their bursts, about 0.2 ms);
+            an LED's steps of one polarity repeat every period, so the window must stay under half of it.
+        line_time_us: the line time to start from (default: the one the frames report).
+    Returns:
+        The sync (method `light steps`, residuals per pair) and, with `fit_line_time`, the line time.
+    Raises:
+        CalibrationError: fewer than 4 light steps seen by both cameras.
+    """
+    steps = rs_light_steps(frames)
+    if len(steps) < 4:
+        raise CalibrationError(f"only {len(steps)} light steps (band edges) in the RS frames; at least 4 are needed")
+    reported = frames[0].line_time_ns / 1e3 if frames[0].line_time_ns > 0 else None
+    line = line_time_us or reported
+    if line is None:
+        raise CalibrationError("light-step sync needs a line time to start from: the frames report none")
+    clock = coarse.clock
+    bursts = split_bursts(cd)
+    # A step near the LED's bursts is the LED's. Its window stays under a third of the LED's period
+    # (5 ms at 200 Hz), so it holds one burst; the monitor's blinks are far apart and searched wider.
+    led_times = np.sort(bursts["led"][0])
+    predicted = clock.event_us(steps.base_us + line * steps.row)
+    if len(led_times):
+        nearest = np.clip(np.searchsorted(led_times, predicted), 1, max(1, len(led_times) - 1))
+        distance = np.minimum(np.abs(predicted - led_times[nearest - 1]),
+                              np.abs(predicted - led_times[np.minimum(nearest, len(led_times) - 1)]))
+        led = distance < 3 * window_us
+    else:
+        led = np.zeros(len(steps), bool)
+    window = np.where(led, min(window_us, 0.3 * _same_polarity_gap(*bursts["led"])),
+                      min(20 * window_us, 0.3 * _same_polarity_gap(*bursts["board"])))
+    for _ in range(2):  # once around the coarse sync, once around the fit, with a narrower window
+        events = event_step_times(cd, steps, clock.event_us(steps.base_us + line * steps.row), window_us=window,
+                                  homography_event_to_rs=homography_event_to_rs)
+        span = np.ptp(events[np.isfinite(events)]) if np.isfinite(events).any() else 0.0
+        scale, offset, line, kept = fit_light_steps(steps, events, line, fit_line_time=fit_line_time,
+                                                    fit_drift=span >= 1e6)
+        clock = SyncResult(scale, offset, SyncMethod.LIGHT_STEPS).clock
+        window = np.minimum(window, 500.0)
+    residual = (steps.base_us + line * steps.row - clock.rs_us(events))[kept]
+    led = led[kept]
+    sync = SyncResult(scale=scale, offset_us=offset, method=SyncMethod.LIGHT_STEPS, pairs=int(kept.sum()),
+                      residual_rms_us=float(np.sqrt(np.mean(residual**2))), residuals_us=residual.tolist(),
+                      residual_times_us=events[kept].tolist(),
+                      steps={"board": int((~led).sum()), "led": int(led.sum()),
+                             "unpaired": int(len(steps) - kept.sum())})
+    if not fit_line_time:
+        return sync, None
+    after_mid = clock.rs_us(events[kept]) - steps.base_us[kept]
+    rows = steps.row[kept]
+    return sync, LineTimeResult(line_time_us=line, row0_offset_us=0.0, edges_used=int(kept.sum()),
+                                residual_rms_rows=float(np.sqrt(np.mean(residual**2)) / line),
+                                reported_line_time_us=reported, rows=rows.tolist(), times_us=after_mid.tolist())
