@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
-from mcap.records import Chunk, Message
+from mcap.records import Chunk, Message, Schema
 from mcap.stream_reader import breakup_chunk
 
 from drivers.errors import SessionError
@@ -261,3 +261,30 @@ def test_a_grown_record_length_does_not_swallow_the_next_chunk(session, tmp_path
     report = recover_session(bad, fixed)
     assert _all_messages(fixed) == [m for _, _, ms in chunks for m in ms]
     assert report.chunks_kept == len(chunks) and report.damage and report.damage[0].start == at
+
+
+def test_a_schema_damaged_in_every_copy_is_not_written_undecodable(session, tmp_path):
+    # Found with 10x the fuzz budget: flips in the chunk holding a schema and in the summary's copy left
+    # only a damaged copy (no CRC outside chunks), and the recovered file could not be decoded.
+    path, chunks = session
+    data = bytearray(path.read_bytes())
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            f.seek(ci.chunk_start_offset + 9)
+            if any(isinstance(r, Schema) and r.name == "sensor_msgs/msg/Image"
+                   for r in breakup_chunk(Chunk.read(ReadDataStream(f)))):
+                holder = ci
+                break
+    middle = holder.chunk_start_offset + holder.chunk_length // 2
+    data[middle:middle + 64] = bytes(64)
+    at = data.index(b"uint32 height", summary.chunk_indexes[-1].chunk_start_offset)  # the summary's copy
+    data[at + 12] ^= 0x01  # "height" -> "heighu": still parses, no longer decodes as an Image
+    bad, fixed = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
+    bad.write_bytes(bytes(data))
+    report = recover_session(bad, fixed)
+    assert any("sensor_msgs/msg/Image" in r and "replaced" in r for r in report.lost_records), report.summary()
+    with SessionReader(fixed) as s:
+        frames = list(s.frames())
+    untouched_images = [m for a, b, ms in chunks if not a <= middle < b for m in ms if m[0] == "/rs/image"]
+    assert len(frames) >= len(untouched_images) - 1 and all(f.image.size for f in frames)

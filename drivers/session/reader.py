@@ -138,7 +138,7 @@ class SessionReader:
                 del pending[key]
                 try:
                     yield messages.frame_from_messages(parts[messages.IMAGE_TOPIC], parts[messages.READOUT_TOPIC])
-                except ValueError as error:
+                except (ValueError, TypeError, AttributeError) as error:
                     raise SessionError(f"{self.path}: bad frame at log time {key[0]}: {error}") from None
 
     def packets(self) -> Iterator[EventPacket]:

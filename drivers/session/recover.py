@@ -48,8 +48,10 @@ from mcap.records import (
     SummaryOffset,
 )
 from mcap.writer import CompressionType, Writer
+from mcap_ros2._dynamic import generate_dynamic
 
 from drivers.errors import SessionError
+from drivers.session import messages
 
 __all__ = ["Damage", "RecoveryReport", "recover_session", "survey_session"]
 
@@ -238,6 +240,9 @@ class _Salvage:
         self.metadata_names: dict[int, str] = {}    # offset -> name, from the summary
         self.attachment_names: dict[int, str] = {}
         self.known_offsets: list[int] = []  # where records start, by the intact summary
+        self.verified: set[tuple[type, int]] = set()  # definitions from a CRC-checked chunk or summary
+        self.loose_channels: set[int] = set()  # channels defined outside chunks, before the summary
+        self.data_ended = False
 
     # --- reading --------------------------------------------------------------------------------
     def read(self) -> None:
@@ -253,6 +258,7 @@ class _Salvage:
                 self.report.damage.append(Damage(0, 8, "file start damaged (no MCAP magic)"))
             start = 8
         self._scan(start)
+        self._drop_unreadable_schemas()
         self._account()
 
     def _read_summary(self) -> None:
@@ -283,10 +289,8 @@ class _Salvage:
                 for ci in records if isinstance(ci, ChunkIndex)):
             return
         for record in records:
-            if isinstance(record, Schema):
-                self.schemas.setdefault(record.id, record)
-            elif isinstance(record, Channel):
-                self.channels.setdefault(record.id, record)
+            if isinstance(record, (Schema, Channel)):
+                self._keep_definition(record, verified=bool(footer.summary_crc))
             elif isinstance(record, ChunkIndex):
                 self.chunk_indexes.append(record)
                 self.known_offsets.extend([record.chunk_start_offset, *record.message_index_offsets.values()])
@@ -302,11 +306,47 @@ class _Salvage:
         self.known_offsets.sort()
         self.report.index_used = True
 
+    def _drop_unreadable_schemas(self) -> None:
+        """A ROS 2 schema known only from an unchecked copy: one of this software's own types that reads
+        otherwise than we define it is damaged (a flipped field name still parses) and is replaced by our
+        definition; any other must parse, else it is dropped with its channels, whose messages are then
+        reported lost rather than written undecodable."""
+        for sid, schema in list(self.schemas.items()):
+            if (Schema, sid) in self.verified or schema.encoding != "ros2msg":
+                continue
+            ours = messages.MSGDEFS.get(schema.name)
+            if ours is not None and schema.data != ours.encode():
+                self.schemas[sid] = Schema(id=sid, data=ours.encode(), encoding=schema.encoding, name=schema.name)
+                self.report.lost_records.append(f"schema {schema.name!r}: its only copy was damaged, "
+                                                f"replaced by this software's definition")
+                continue
+            try:
+                generate_dynamic(schema.name, schema.data.decode())
+            except Exception:  # noqa: BLE001 - a damaged definition makes the parser raise anything
+                del self.schemas[sid]
+                self.report.lost_records.append(f"schema {schema.name[:60]!r} (damaged in every copy)")
+        for cid, channel in list(self.channels.items()):
+            if channel.schema_id and channel.schema_id not in self.schemas:
+                del self.channels[cid]
+
+    def _keep_definition(self, record: Schema | Channel, *, verified: bool) -> None:
+        """Keep the first copy of a schema or channel, but a CRC-checked copy over an unchecked one."""
+        table = self.schemas if isinstance(record, Schema) else self.channels
+        key = (type(record), record.id)
+        if record.id not in table or (verified and key not in self.verified):
+            table[record.id] = record
+        if verified:
+            self.verified.add(key)
+
     def _scan(self, pos: int) -> None:
         last_chunk = None
         while pos < self.size:
             try:
                 opcode, length, record = self._parse(pos, checked=True)
+                if isinstance(record, Message) and record.channel_id not in self.loose_channels:
+                    # Unchunked files define each channel before its messages; in a chunked file a
+                    # "message" outside chunks is a damaged record whose opcode now reads 0x05.
+                    raise _Bad("message outside any chunk, with no channel record before it")
             except _Bad as bad:
                 end = self._resync(pos + 1)
                 self.report.damage.append(self._damage(pos, end, str(bad)))
@@ -316,10 +356,8 @@ class _Salvage:
             if isinstance(record, list):  # a chunk's records
                 self.items.append(_Item.of(pos, record, chunk=True))
                 for inner in record:
-                    if isinstance(inner, Schema):
-                        self.schemas.setdefault(inner.id, inner)
-                    elif isinstance(inner, Channel):
-                        self.channels.setdefault(inner.id, inner)
+                    if isinstance(inner, (Schema, Channel)):
+                        self._keep_definition(inner, verified=True)  # the chunk's CRC covers it
                 self.report.chunks_kept += 1
                 last_chunk = pos
             elif isinstance(record, Message):
@@ -328,10 +366,12 @@ class _Salvage:
                 self.items.append(_Item(pos, record=record))
             elif isinstance(record, Header):
                 self.profile = record.profile
-            elif isinstance(record, Schema):
-                self.schemas.setdefault(record.id, record)
-            elif isinstance(record, Channel):
-                self.channels.setdefault(record.id, record)
+            elif isinstance(record, (Schema, Channel)):
+                self._keep_definition(record, verified=False)  # outside chunks nothing checks it
+                if isinstance(record, Channel) and not self.data_ended:
+                    self.loose_channels.add(record.id)
+            elif isinstance(record, DataEnd):
+                self.data_ended = True
             elif isinstance(record, MessageIndex) and last_chunk is not None:
                 self.message_indexes.setdefault(last_chunk, []).append(record)
             elif isinstance(record, Statistics) and self.statistics is None:
@@ -444,7 +484,7 @@ class _Salvage:
         self._count_lost()
         names = {**self.metadata_names, **self.attachment_names}
         kept = {item.offset for item in self.items if isinstance(item.record, (Metadata, Attachment))}
-        report.lost_records = [f"{'metadata' if o in self.metadata_names else 'attachment'} {names[o]!r}"
+        report.lost_records += [f"{'metadata' if o in self.metadata_names else 'attachment'} {names[o]!r}"
                                for o in sorted(names) if o not in kept]
 
     def _count_lost(self) -> None:
@@ -460,8 +500,9 @@ class _Salvage:
             if cid in self.channels:
                 report.messages[self.channels[cid].topic] = report.messages.get(self.channels[cid].topic, 0) + n
         orphans = sum(n for cid, n in kept.items() if cid not in self.channels)
+        kept = {cid: n for cid, n in kept.items() if cid in self.channels}  # orphans are not kept
         if orphans:
-            report.lost_records.append(f"{orphans} messages whose channel record was lost")
+            report.lost_records.append(f"{orphans} messages whose channel or schema was lost")
         stats = self.statistics
         report.start_ns = stats.message_start_time if stats and stats.message_count else first
         if stats is not None:
@@ -543,8 +584,9 @@ def _read_body(opcode: int, body) -> object:
         if opcode == Opcode.MESSAGE:
             if len(body) < 22:
                 raise _Bad("message record too short")
-            return Message.read(stream, len(body))
-        record = _READERS[opcode].read(stream)
+            record = Message.read(stream, len(body))
+        else:
+            record = _READERS[opcode].read(stream)
     except _Bad:
         raise
     except (EndOfFile, UnicodeDecodeError, ValueError, OverflowError, MemoryError) as error:
