@@ -12,7 +12,8 @@ with ours and with faery, best of several runs, one thread each, in two modes:
 
 Prints Mev/s and the ratio ours/faery. Needs the `bench` extra (faery): `make bench`.
 
-Targets (issue 2): EVT3 >= 2x faery and >= 150 Mev/s; EVT2 >= 1x faery.
+Targets (issue 2): EVT3 >= 2x faery and >= 150 Mev/s; EVT2 >= 1x faery; (issue 19) the same with
+`iter_events`' default chunk size. Ours and faery are timed alternately, so a shared CPU slows both alike.
 """
 
 from __future__ import annotations
