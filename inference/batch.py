@@ -17,7 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import cv2
@@ -45,7 +45,7 @@ class Job:
 
 @dataclass
 class BatchResult:
-    reports: dict[str, dict] = field(default_factory=dict)  # session -> report
+    reports: dict[str, dict] = field(default_factory=dict)  # output folder -> its session's report
     failed: list[tuple[str, str]] = field(default_factory=list)  # (shard or session name, one-line reason)
     resumed: list[str] = field(default_factory=list)  # shards read back from an earlier run
 
@@ -131,7 +131,7 @@ class _OrderedWriter:
     def finish(self) -> BatchResult:
         for j, output in self.outputs.items():
             try:
-                self.result.reports[str(self.jobs[j].plan.session)] = output.finish()
+                self.result.reports[str(self.jobs[j].out_dir)] = output.finish()
             except RigError as error:
                 self.result.failed.append((self.jobs[j].plan.session.name, _one_line(error)))
         return self.result
@@ -148,7 +148,8 @@ def _fingerprint(shard: CorrectionPlan, settings: RunSettings, model: str) -> st
     """What a shard's outputs depend on: the plan (calibration and clock included), the model and the tile size."""
     model_path = Path(model)
     stat = model_path.stat() if model_path.is_file() else None
-    calibration = {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in vars(shard.calibration).items()}
+    values = {f.name: getattr(shard.calibration, f.name) for f in fields(shard.calibration)}  # not its caches
+    calibration = {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in values.items()}
     described = {"plan": shard.provenance(), "frames": [shard.frames.start, shard.frames.stop, shard.frames.step],
                  "calibration": calibration, "line_time_us": shard.line_time_us, "tile": settings.tile,
                  "model": [model, stat.st_size if stat else None, stat.st_mtime_ns if stat else None]}

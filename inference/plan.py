@@ -136,8 +136,9 @@ def plan_correction(session: str | os.PathLike, calibration: Calibration | str |
     if calibration.line_time_us is None:
         warnings.warn(f"{source}: no measured line time; using the camera's {line_time_us:.3f} us "
                       "(run `rig calibrate line-time`)", stacklevel=2)
-    return CorrectionPlan(session=session, calibration=calibration, frames=range(total)[frames], times=times,
-                          line_time_us=line_time_us, calibration_source=source, clock=clock)
+    # A fresh copy: the calibration caches its pixel maps on first use, which a shipped shard need not carry.
+    return CorrectionPlan(session=session, calibration=dataclasses.replace(calibration), frames=range(total)[frames],
+                          times=times, line_time_us=line_time_us, calibration_source=source, clock=clock)
 
 
 def _check_session(reader: SessionReader, calibration: Calibration, source: str) -> tuple[int, float]:
