@@ -266,7 +266,7 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
     if line is None and has_led and ("line_time" in parts or sync.method != SyncMethod.TRIGGERS):
         try:
             line = calibrate_line_time(data, sync)
-            if sync.method != SyncMethod.TRIGGERS:
+            if sync.method not in (SyncMethod.TRIGGERS, SyncMethod.LIGHT_STEPS):  # those clocks need no fold
                 sync, line = fold_row0_offset(sync, line)
             result.sources["line_time"] = f"LED: {line.edges_used} band edges against LED edges"
         except CalibrationError as error:

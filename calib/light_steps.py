@@ -36,6 +36,9 @@ __all__ = ["RSSteps", "event_step_times", "fit_light_steps", "rs_light_steps", "
 _NEIGHBOURS = 4  # frames each side that give a pixel's two levels
 _MIN_LEVEL_SPAN = 0.12  # of full scale: a pixel whose levels differ less does not blink
 _REGION_ROWS = 16  # RS rows each side of an edge whose event pixels time its burst
+_MIN_ROW_SPREAD = 0.25  # of the frame height: edges this far apart give the line time
+_MIN_DRIFT_SPAN_US = 500_000.0  # steps spread over this long give the drift
+_LED_RUN = 8  # an LED's bursts come in runs at least this long
 _FAST_BURSTS_S = 0.05  # same-polarity bursts closer than this are an LED's; a blinking monitor is slower
 
 
@@ -65,7 +68,16 @@ def split_bursts(cd: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
             d = np.diff(times[idx])
             gaps[idx] = np.minimum(np.r_[np.inf, d], np.r_[d, np.inf])
     fast = gaps < _FAST_BURSTS_S * 1e6
-    return {"led": (times[fast], polarity[fast]), "board": (times[~fast], polarity[~fast])}
+    # An LED blinks on and on: its bursts come in long runs. A few fast bursts on their own (a board
+    # blink next to the board moving to its next pose) are neither the LED nor a clean blink.
+    led = np.zeros(len(times), bool)
+    idx = np.flatnonzero(fast)
+    if len(idx):
+        runs = np.split(idx, np.flatnonzero(np.diff(times[idx]) >= _FAST_BURSTS_S * 1e6) + 1)
+        for run in runs:
+            led[run] = len(run) >= _LED_RUN
+    board = ~fast
+    return {"led": (times[led], polarity[led]), "board": (times[board], polarity[board])}
 
 
 def _same_polarity_gap(times: np.ndarray, polarity: np.ndarray) -> float:
@@ -232,7 +244,8 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
             an LED's steps of one polarity repeat every period, so the window must stay under half of it.
         line_time_us: the line time to start from (default: the one the frames report).
     Returns:
-        The sync (method `light steps`, residuals per pair) and, with `fit_line_time`, the line time.
+        The sync (method `light steps`, residuals per pair) and, with `fit_line_time` and band edges
+        over at least a quarter of the rows, the line time (else None).
     Raises:
         CalibrationError: fewer than 4 light steps seen by both cameras.
     """
@@ -261,9 +274,14 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
     for _ in range(2):  # once around the coarse sync, once around the fit, with a narrower window
         events = event_step_times(cd, steps, clock.event_us(steps.base_us + line * steps.row), window_us=window,
                                   homography_event_to_rs=homography_event_to_rs)
-        span = np.ptp(events[np.isfinite(events)]) if np.isfinite(events).any() else 0.0
-        scale, offset, line, kept = fit_light_steps(steps, events, line, fit_line_time=fit_line_time,
-                                                    fit_drift=span >= 1e6)
+        found = np.isfinite(events)
+        span = np.ptp(events[found]) if found.any() else 0.0
+        # The line time needs edges on many rows (an LED locked to the frame rate puts them on the same
+        # few), the drift steps spread over half a second or more.
+        rows_spread = np.ptp(steps.row[found]) if found.any() else 0.0
+        fitting_line = fit_line_time and rows_spread >= _MIN_ROW_SPREAD * frames[0].height
+        scale, offset, line, kept = fit_light_steps(steps, events, line, fit_line_time=fitting_line,
+                                                    fit_drift=span >= _MIN_DRIFT_SPAN_US)
         clock = SyncResult(scale, offset, SyncMethod.LIGHT_STEPS).clock
         window = np.minimum(window, 500.0)
     residual = (steps.base_us + line * steps.row - clock.rs_us(events))[kept]
@@ -273,7 +291,7 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
                       residual_times_us=events[kept].tolist(),
                       steps={"board": int((~led).sum()), "led": int(led.sum()),
                              "unpaired": int(len(steps) - kept.sum())})
-    if not fit_line_time:
+    if not fitting_line:
         return sync, None
     after_mid = clock.rs_us(events[kept]) - steps.base_us[kept]
     rows = steps.row[kept]

@@ -115,7 +115,10 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
                                duration_s=CALIBRATION_BOARD_S + 1)
         board_layers, poses = _charuco_layers(size, rng, board, Gate(blink, 0.0, CALIBRATION_BOARD_S),
                                               cover_field=True)
-        led = _led_layers(size, Gate(Blink(hz=led_hz, low=0.45, high=1.0), CALIBRATION_BOARD_S), left=0.02)
+        # The LED runs on its own oscillator, not the camera's: 0.13% off `led_hz`, its bands drift
+        # through the frames (locked to the frame rate, they would sit on the same rows in every frame).
+        led = _led_layers(size, Gate(Blink(hz=led_hz * (1 + _LED_OSCILLATOR_OFFSET), low=0.45, high=1.0),
+                                     CALIBRATION_BOARD_S), left=0.02)
         layers = (*board_layers, led[1])
         params.update(blink_hz=blink_hz, board=board or {}, poses=poses, hold_s=1.0, led_hz=led_hz,
                       led_from_s=CALIBRATION_BOARD_S)
@@ -141,6 +144,7 @@ def _city_layers(size, seed, color, speed) -> tuple[TextureLayer, BladeLayer]:
 
 _MONITOR_BLACK, _MONITOR_WHITE = 0.05, 0.9
 CALIBRATION_BOARD_S = 6.0  # the calibration scene shows the board this long, then the LED
+_LED_OSCILLATOR_OFFSET = 1.3e-3
 
 
 def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False) -> tuple[tuple[TextureLayer, ...], list]:
