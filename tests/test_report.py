@@ -154,10 +154,11 @@ def test_report_page_in_headless_chromium(corrected, tmp_path):
     page_path = build_report(root / "scene.mcap", calib, report, tmp_path / "index.html")["html"]
     errors, requests = [], []
     with playwright.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=executable, headless=True,
-                                    args=[*CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'profile'}"])
+        browser = p.chromium.launch_persistent_context(tmp_path / "profile", executable_path=executable,
+                                                       headless=True, args=CHROMIUM_FLAGS,
+                                                       viewport={"width": 1280, "height": 1000})
         try:
-            page = browser.new_page(viewport={"width": 1280, "height": 1000})
+            page = browser.new_page()
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.on("request", lambda r: requests.append(r.url))
@@ -194,10 +195,10 @@ def test_rerun_layout_puts_rs_events_and_gs_side_by_side(corrected, tmp_path):
     for chunk in reader.stream(store=reader.blueprints()[0]).to_chunks():
         batch = chunk.to_record_batch()
         for name in batch.schema.names:
-            values = batch.column(name).to_pylist()
             if name.endswith("space_origin"):
-                origins.update(str(v[0] if isinstance(v, list) else v) for v in values)
+                origins.update(str(v[0] if isinstance(v, list) else v) for v in batch.column(name).to_pylist())
             if name.endswith("TimePanelBlueprint:timeline"):
+                values = batch.column(name).to_pylist()
                 timeline = str(values[0][0] if isinstance(values[0], list) else values[0])
     assert {"/rs", "/events", "/gs", "/truth"} <= {o if o.startswith("/") else "/" + o for o in origins}, origins
     assert timeline == "host_time"
