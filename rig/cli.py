@@ -58,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="the whole rig simulated, from recording to corrected video")
     demo.add_argument("--out", default="demo", help="output directory")
     demo.add_argument("--model", help="a TorchScript EvUnroll export (default: the bundled model)")
-    demo.add_argument("--times", type=int, default=8, help="GS frames per RS frame")
+    demo.add_argument("--times", type=int, default=4, help="GS frames per RS frame (default 4: the scene is colour)")
     demo.set_defaults(run=_cmd_demo)
     return parser
 

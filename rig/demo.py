@@ -57,7 +57,7 @@ def calibration_errors(calibration, rig: SimRig) -> dict:
             "line_time_error_pct": round(100 * abs(calibration.line_time_us - true_line_us) / true_line_us, 4)}
 
 
-def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None = None, times: int = 8,
+def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None = None, times: int = 4,
              log: Callable[[str], None] = print) -> dict:
     from calib import calibrate as cal
     from calib import plots
