@@ -120,8 +120,8 @@ def _decode_quietly(data: bytes, tmp_path, name: str = "fuzz.raw"):
         warnings.simplefilter("ignore", TruncatedDataWarning)
         try:
             result = drivers.read_events(path)
-        except DecodeError as error:
-            assert "\n" not in str(error)
+        except DecodeError as error:  # the type is caught above; the one line names the file
+            assert str(error).startswith(f"{path}: ") and "\n" not in str(error), str(error)
             return None
     assert result.cd.dtype == drivers.EVENT_DTYPE
     if len(result.cd):
