@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import heapq
+import os
 import resource
 import sys
 import tempfile
@@ -31,7 +32,6 @@ from pathlib import Path
 
 import mcap.writer
 import numpy as np
-import psutil
 import zstandard
 from mcap_ros2.writer import Writer as Ros2Writer
 
@@ -108,7 +108,7 @@ class FakeEvents(FakeCamera):
 
 
 class PeakRSS:
-    """Samples this process's resident memory every 50 ms while in use."""
+    """Samples this process's resident memory every 50 ms while in use (Linux)."""
 
     def __enter__(self) -> PeakRSS:
         self.peak = 0
@@ -118,10 +118,12 @@ class PeakRSS:
         return self
 
     def _sample(self) -> None:
-        process = psutil.Process()
-        while not self._stop.is_set():
-            self.peak = max(self.peak, process.memory_info().rss)
-            self._stop.wait(0.05)
+        page = os.sysconf("SC_PAGE_SIZE")
+        with open("/proc/self/statm") as statm:  # Linux: size, resident, ... in pages
+            while not self._stop.is_set():
+                statm.seek(0)
+                self.peak = max(self.peak, int(statm.read().split()[1]) * page)
+                self._stop.wait(0.05)
 
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
@@ -194,7 +196,7 @@ def main() -> None:
     packets, frames = synthetic_packets(max(fast_s, paced_s)), synthetic_frames()
     mb_s = (sum(len(p) for p in packets[:PACKETS_PER_S]) + frames[0].nbytes * FPS) / 1e6
     print(f"rig data rate: {mb_s:.0f} MB/s (EVT3 {EV_RATE / 1e6:.0f} Mev/s + {WIDTH}x{HEIGHT} Bayer8 @ {FPS} fps); "
-          f"{psutil.cpu_count()} CPUs, load average {psutil.getloadavg()[0]:.1f}")
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
         folder = Path(tmp)
         factors = {}

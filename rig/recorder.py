@@ -29,10 +29,10 @@ from drivers.session.writer import COMPRESSIONS, SessionWriter
 __all__ = ["RecordingResult", "StreamStats", "record"]
 
 STALL_S = 2.0  # a stream silent this long is a gap in the session
-# Falling behind: a live queue this full makes the next chunks cheaper (at most one step per
-# DEGRADE_EVERY_S); below RECOVER_FILL for RECOVER_S they go one step back.
-DEGRADE_FILL, DEGRADE_EVERY_S = 0.5, 1.0
-RECOVER_FILL, RECOVER_S = 0.1, 3.0
+# Falling behind: a live queue this full (a second of the worst-case rig) makes the next chunks
+# cheaper, at most one step per DEGRADE_EVERY_S; below RECOVER_FILL for RECOVER_S they go one step back.
+DEGRADE_FILL, DEGRADE_EVERY_S = 0.25, 1.0
+RECOVER_FILL, RECOVER_S = 0.05, 3.0
 
 
 @dataclass
@@ -168,8 +168,8 @@ class _Degrader:
 def record(writer: SessionWriter, frames: FrameSource | None, events: EventSource | None, *,
            duration_s: float | None = None, truth: Iterator[tuple[np.ndarray, int, int]] | None = None,
            stop: threading.Event | None = None, progress: Callable[[str], None] | None = None,
-           markers: Callable[[str], int | None] | None = None, frame_queue: int = 32,
-           packet_queue: int = 1024) -> RecordingResult:
+           markers: Callable[[str], int | None] | None = None, frame_queue: int = 80,
+           packet_queue: int = 2000) -> RecordingResult:
     """Record until the sources end, `duration_s` of wall time passes, or `stop` is set.
 
     Args:
@@ -180,8 +180,9 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
         markers: called with "start" once the cameras stream and "stop" before they are stopped
             (a sync box pulses both trigger inputs there); the host time it returns (time.time_ns,
             the clock of frames and packets) is stored in the session's /sync/markers topic.
-        frame_queue, packet_queue: items each camera may have waiting (about 1.6 s and 2 s of the
-            worst-case rig: 170 and 265 MB) before a live camera drops.
+        frame_queue, packet_queue: items each camera may have waiting before a live camera drops:
+            4 s of the worst-case rig (2880x1860 Bayer8 at 20 fps: 430 MB; EVT3 at 50 Mev/s in 2 ms
+            packets: 520 MB), to ride out a busy host while cheaper compression catches up.
     """
     stop = stop or threading.Event()
     streams: list[_Stream] = []

@@ -176,8 +176,43 @@ def test_sigkill_mid_recording_then_recover(tmp_path):
     # A frame's image and readout messages may straddle the cut: such a half frame is not returned.
     assert 0 <= counts["/rs/image"] - len(frames) <= 1 and len(frames) > 0 and len(packets) > 0
     assert [p.seq for p in packets] == list(range(len(packets)))  # nothing missing before the cut
-    # At most one chunk (4 MiB before compression) was lost.
-    assert size - fixed.stat().st_size < 4.5 * (1 << 20)
+    # Every chunk that reached the disk is salvaged: read the killed file with the mcap library's own
+    # stream reader (CRCs checked) up to its first incomplete record, and count the messages.
+    on_disk, complete_bytes = _messages_in_complete_chunks(out)
+    assert sum(on_disk.values()) > 0
+    assert all(counts.get(topic, 0) >= n for topic, n in on_disk.items()), (counts, on_disk)
+    # What did not reach the disk whole is at most the chunk being written (4 MiB before compression):
+    # the writer writes each chunk in one go, after the ones before it.
+    assert size - complete_bytes < 4.5 * (1 << 20)
+
+
+def _messages_in_complete_chunks(path: Path) -> tuple[dict[str, int], int]:
+    """Messages per topic in the complete chunks of a cut file, and where the last complete record ends."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    class Counting:
+        def __init__(self, f):
+            self.f, self.offset = f, 0
+
+        def read(self, n=-1):
+            data = self.f.read(n)
+            self.offset += len(data)
+            return data
+
+    topics, counts, complete = {}, {}, 0
+    with open(path, "rb") as f:
+        source = Counting(f)
+        try:  # the library reads a whole chunk (checking its CRC) before it yields the chunk's records
+            for record in StreamReader(source, skip_magic=False, validate_crcs=True).records:
+                if isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message):
+                    counts[topics[record.channel_id]] = counts.get(topics[record.channel_id], 0) + 1
+                complete = source.offset
+        except Exception:  # noqa: BLE001 - the first incomplete record ends what reached the disk
+            pass
+    return counts, complete
 
 
 def test_sigint_ends_with_a_complete_file(tmp_path):
