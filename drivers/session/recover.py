@@ -5,8 +5,10 @@ by record without trusting the library's reader: a chunk is kept only if it deco
 stated size, matches its CRC and every record inside parses. A record that fails is skipped and
 reading resumes at the next record that checks out: the next offset the summary's indexes name,
 when the summary is intact (its own CRC matches), else the next position whose opcode, length and
-contents parse (a chunk must also decompress and match its CRC). Schemas and channels come from
-whichever copy survives (chunks or summary); metadata and attachments (CRC-checked) are copied.
+contents parse (a chunk must also decompress and match its CRC). Every record must fill its length
+exactly, so a damaged length cannot swallow the records after it. Schemas and channels come from
+whichever copy survives, a CRC-checked one (inside a chunk, or an intact summary) first; metadata
+and attachments (CRC-checked) are copied.
 
 What was lost (byte ranges, the chunks and time ranges they held, messages per topic) is printed
 and written into the new file's `recording` metadata under "recovered", so `rig info` says the
