@@ -5,8 +5,13 @@ pixel's own threshold (C+ up, C- down, spread from pixel to pixel) it emits an e
 reference by one threshold. The scene is sampled adaptively, so no pixel's log intensity moves by
 more than `max_step` thresholds between samples, and exactly at every discontinuity (blinks);
 event times are interpolated linearly inside each step, rounded down to 1 us on the event clock.
-A refractory period suppresses events that follow too closely, and background activity adds
-random events at a fixed rate per pixel.
+A refractory period suppresses events that follow too closely, background activity adds
+random events at a fixed rate per pixel, hot pixels fire on their own at a much higher rate, and
+timestamp jitter blurs each event's time.
+
+Noise presets (`NOISE_PRESETS`, `EventCameraConfig.with_noise`): "ideal" is the defaults (what the
+bundled model's evaluation and the tests were made with); "realistic" is fitted to real Prophesee
+recordings by `python -m drivers.sim.noise_fit` (figures and method: `docs/sensor-noise.md`).
 
 The camera sees the scene through the beam splitter: event pixel (u, v) looks at RS pixel
 `rs_from_event @ (u, v, 1)`. The reflected path mirrors the image, so that homography has a
@@ -15,6 +20,7 @@ negative determinant in its 2x2 part.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -23,10 +29,20 @@ import numpy as np
 
 from drivers.sim.scene import Scene
 
-__all__ = ["EventCameraConfig", "EventSimulator", "beam_splitter_homography"]
+__all__ = ["NOISE_PRESETS", "EventCameraConfig", "EventSimulator", "beam_splitter_homography"]
 
 _LOG_EPS = 0.01  # log(I + eps): keeps the dark end finite, like a photoreceptor's dark current
 _JUMP_GUARD_S = 1e-9
+
+# Fitted by drivers.sim.noise_fit on ../shared/data/prophesee (docs/sensor-noise.md): BA and hot pixels
+# from the two recordings over a second long, the refractory period as the median lower edge of driven
+# pixels' intervals, the threshold spread and jitter at their tightest measured upper bounds
+# (sigma_C / C <= 0.13, so 0.033 at C = 0.25; jitter <= 21 us).
+NOISE_PRESETS: dict[str, dict[str, float]] = {
+    "ideal": {},
+    "realistic": {"background_hz": 0.13, "hot_pixel_fraction": 0.0069, "hot_pixel_hz": 8.4,
+                  "refractory_us": 18.0, "c_sigma": 0.033, "jitter_us": 21.0},
+}
 
 
 @dataclass(frozen=True)
@@ -41,6 +57,8 @@ class EventCameraConfig:
         c_pos, c_neg: mean contrast thresholds (log intensity); c_sigma: pixel-to-pixel spread.
         refractory_us: minimum time between two events of one pixel.
         background_hz: background-activity noise rate per pixel.
+        hot_pixel_fraction, hot_pixel_hz: share of pixels that fire on their own, and their rate.
+        jitter_us: standard deviation of the Gaussian error on each signal event's time.
         max_step: largest log-intensity change per sample, in thresholds.
         dt_min_us, dt_max_us: bounds of the adaptive sampling step.
         packet_us: event-clock length of one packet of raw data.
@@ -57,6 +75,9 @@ class EventCameraConfig:
     c_sigma: float = 0.03
     refractory_us: float = 50.0
     background_hz: float = 0.05
+    hot_pixel_fraction: float = 0.0
+    hot_pixel_hz: float = 0.0
+    jitter_us: float = 0.0
     max_step: float = 0.75
     dt_min_us: float = 20.0
     dt_max_us: float = 5000.0
@@ -65,6 +86,23 @@ class EventCameraConfig:
     def __post_init__(self) -> None:
         if self.mirror not in ("horizontal", "vertical", "none"):
             raise ValueError(f"EventCameraConfig: mirror must be horizontal, vertical or none, not {self.mirror!r}")
+        if not 0.0 <= self.hot_pixel_fraction <= 1.0:
+            raise ValueError(f"EventCameraConfig: hot_pixel_fraction must be in [0, 1], not {self.hot_pixel_fraction}")
+        if self.hot_pixel_hz < 0 or self.jitter_us < 0:
+            raise ValueError("EventCameraConfig: hot_pixel_hz and jitter_us must not be negative")
+
+    def with_noise(self, preset: str, *, contrast_relative: bool = True) -> EventCameraConfig:
+        """This camera with a named noise preset's settings (see `NOISE_PRESETS`).
+
+        With `contrast_relative`, the preset's threshold spread is scaled from C = 0.25 to this
+        camera's mean threshold (the fit measures the spread relative to C).
+        """
+        if preset not in NOISE_PRESETS:
+            raise ValueError(f"EventCameraConfig: unknown noise preset {preset!r}; known: {', '.join(NOISE_PRESETS)}")
+        values = dict(NOISE_PRESETS[preset])
+        if contrast_relative and "c_sigma" in values:
+            values["c_sigma"] *= (self.c_pos + self.c_neg) / 2 / 0.25
+        return dataclasses.replace(self, **values)
 
 
 def beam_splitter_homography(config: EventCameraConfig, rs_size: tuple[int, int]) -> np.ndarray:
@@ -161,6 +199,9 @@ class EventSimulator:
         self._last = np.full(shape, -np.inf)
         self._dt = config.dt_min_us * 1e-6
         self._buffers = _EventBuffers(1 << 16)
+        # Drawn only when asked for, so the default ("ideal") camera's random stream stays as it was.
+        n_hot = int(round(config.hot_pixel_fraction * config.width * config.height)) if config.hot_pixel_hz else 0
+        self._hot = self._rng.choice(config.width * config.height, n_hot, replace=False) if n_hot else None
 
     def _render(self, t: float) -> np.ndarray:
         img = self.scene.render_view(self.rs_from_event, (self.config.width, self.config.height), t)
@@ -228,6 +269,16 @@ class EventSimulator:
                 break
             self._buffers = _EventBuffers(2 * (-1 - n))
         xs, ys, ps, ts = buf.x[:n].copy(), buf.y[:n].copy(), buf.p[:n].copy(), buf.t[:n].copy()
+        if cfg.jitter_us > 0 and n:
+            ts = ts + self._rng.normal(0.0, cfg.jitter_us * 1e-6, n)
+        if self._hot is not None and t_new > t_prev:
+            fired = self._rng.poisson(cfg.hot_pixel_hz * (t_new - t_prev), len(self._hot))
+            where = np.repeat(self._hot, fired)
+            if len(where):
+                xs = np.concatenate([xs, (where % cfg.width).astype(np.uint16)])
+                ys = np.concatenate([ys, (where // cfg.width).astype(np.uint16)])
+                ps = np.concatenate([ps, self._rng.integers(0, 2, len(where)).astype(np.int16)])
+                ts = np.concatenate([ts, self._rng.uniform(t_prev, t_new, len(where))])
         if cfg.background_hz > 0 and t_new > t_prev:
             k = self._rng.poisson(cfg.background_hz * cfg.width * cfg.height * (t_new - t_prev))
             if k:
