@@ -6,8 +6,8 @@ to the real recorder and session writer, each camera on its own thread:
 * as fast as possible (the sources wait for the writer): the real-time factor, i.e. seconds of
   rig data recorded per second of wall time, for each compression (target >= 1.5x with the default);
 * the peer: the plain `mcap` library writer (mcap_ros2's Writer over mcap's Writer) on one thread,
-  the same payloads interleaved by host time, the same compression (zstd at our level: mcap's
-  writer has no level option, so the benchmark sets it for that run only); target ratio >= 1.3;
+  the same payloads interleaved by host time, the same compression (zstd with our settings: mcap's
+  writer has no option for them, so the benchmark sets them for that run only); target ratio >= 1.3;
 * paced at 1x as live cameras (a full queue drops): drops per stream (target 0), peak RSS (target
   <= 3 GB), the queues' high-water marks, the compression periods and the file size.
 
@@ -41,7 +41,7 @@ from drivers.events import EVENT_DTYPE  # noqa: E402
 from drivers.interface import Backend, DeviceInfo, EventEncoding, EventPacket, RSFrame  # noqa: E402
 from drivers.pacing import paced  # noqa: E402
 from drivers.session import messages  # noqa: E402
-from drivers.session.writer import COMPRESSIONS, DEFAULT_ZSTD_LEVEL, SessionWriter  # noqa: E402
+from drivers.session.writer import COMPRESSIONS, DEFAULT_ZSTD_HASH_LOG, DEFAULT_ZSTD_LEVEL, SessionWriter  # noqa: E402
 from drivers.stream_encoder import StreamEncoder  # noqa: E402
 from rig.recorder import record  # noqa: E402
 
@@ -150,10 +150,12 @@ def run_recorder(folder: Path, seconds: float, compression: str, pace: float | N
 
 
 @contextlib.contextmanager
-def mcap_zstd_level(level: int):
-    """mcap's Writer compresses with `zstandard.compress(data)` (level 3): give it our level, for the peer only."""
+def mcap_zstd_like_ours():
+    """mcap's Writer compresses with `zstandard.compress(data)` (level 3): give it our settings, for the peer only."""
     original = mcap.writer.zstandard
-    mcap.writer.zstandard = types.SimpleNamespace(compress=lambda data: zstandard.compress(data, level))
+    params = zstandard.ZstdCompressionParameters.from_level(DEFAULT_ZSTD_LEVEL, hash_log=DEFAULT_ZSTD_HASH_LOG)
+    compressor = zstandard.ZstdCompressor(compression_params=params)  # one thread uses it
+    mcap.writer.zstandard = types.SimpleNamespace(compress=compressor.compress)
     try:
         yield
     finally:
@@ -163,7 +165,7 @@ def mcap_zstd_level(level: int):
 def run_plain_mcap(folder: Path, seconds: float, packets, frames) -> int:
     """The peer: one thread, mcap_ros2's Writer (CDR by its generic encoder) over the plain mcap Writer."""
     out = folder / "plain.mcap"
-    with mcap_zstd_level(DEFAULT_ZSTD_LEVEL), open(out, "wb") as f:
+    with mcap_zstd_like_ours(), open(out, "wb") as f:
         writer = Ros2Writer(f, chunk_size=4 << 20, compression=mcap.writer.CompressionType.ZSTD)
         schemas = {name: writer.register_msgdef(name, text) for name, text in messages.MSGDEFS.items()}
         rs = FakeRS(False, seconds, None, frames).frames()
@@ -214,7 +216,8 @@ def main() -> None:
         size = run_plain_mcap(folder, fast_s, fast_packets, frames)
         wall, cpu = time.perf_counter() - start, cpu_s() - cpu
         plain = fast_s / wall
-        print(f"as fast as possible, plain mcap Writer, one thread, zstd level {DEFAULT_ZSTD_LEVEL}: {plain:.2f}x "
+        print(f"as fast as possible, plain mcap Writer, one thread, zstd level {DEFAULT_ZSTD_LEVEL} hash_log "
+              f"{DEFAULT_ZSTD_HASH_LOG}: {plain:.2f}x "
               f"real time ({wall:.2f} s, file {size / 1e6:.0f} MB; CPU {cpu / fast_s:.2f} s per rig s)")
         drops, peak_mb = ("n/a", "n/a"), "n/a"
         if not args.no_paced:

@@ -49,8 +49,9 @@ SOFTWARE_VERSION = "hybrid-rig 0.1.0"
 COMPRESSIONS = ("zstd", "lz4", "none")  # also the order in which a recorder that falls behind degrades
 DEFAULT_CHUNK_BYTES = 4 << 20
 # mcap's own writer compresses at zstd's default level 3; level 1 is about 1.5x faster for 4% more
-# bytes on rig data, and compression is most of the work of recording.
-DEFAULT_ZSTD_LEVEL = 1
+# bytes on rig data, and compression is most of the work of recording. A 4096-entry hash table
+# (hash_log 12 instead of level 1's 14) stays in cache: 15-20% less CPU for 0.5% more bytes.
+DEFAULT_ZSTD_LEVEL, DEFAULT_ZSTD_HASH_LOG = 1, 12
 DEFAULT_IN_FLIGHT = 6  # chunks compressing or waiting for the disk (about 30 MB, 0.15 s of the worst-case rig)
 
 if not hasattr(McapWriter, "_Writer__finalize_chunk"):  # the one private step _ParallelChunkWriter replaces
@@ -163,8 +164,9 @@ def _open_output(path: Path):
 class _Compressor:
     """Compresses one chunk and checksums its uncompressed bytes; runs on worker threads."""
 
-    def __init__(self, zstd_level: int) -> None:
-        self._level = zstd_level
+    def __init__(self, zstd_level: int, zstd_hash_log: int | None) -> None:
+        extra = {} if zstd_hash_log is None else {"hash_log": zstd_hash_log}
+        self._params = zstandard.ZstdCompressionParameters.from_level(zstd_level, **extra)
         self._local = threading.local()  # a ZstdCompressor is not thread-safe: one per worker
 
     def __call__(self, data: bytes, compression: str) -> tuple[bytes, int]:
@@ -172,7 +174,7 @@ class _Compressor:
         if compression == "zstd":
             zstd = getattr(self._local, "zstd", None)
             if zstd is None:
-                zstd = self._local.zstd = zstandard.ZstdCompressor(level=self._level)
+                zstd = self._local.zstd = zstandard.ZstdCompressor(compression_params=self._params)
             return zstd.compress(data), crc
         if compression == "lz4":
             return lz4.frame.compress(data), crc
@@ -293,12 +295,12 @@ class _ParallelChunkWriter(McapWriter):
     Everything else (records, statistics, message indexes, summary, footer) is the library's.
     """
 
-    def __init__(self, output, *, chunk_size: int, compression: str, zstd_level: int, workers: int,
-                 in_flight: int) -> None:
+    def __init__(self, output, *, chunk_size: int, compression: str, zstd_level: int, zstd_hash_log: int | None,
+                 workers: int, in_flight: int) -> None:
         self.compression = compression
         self._disk = _Disk(output, self._chunk_written)
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="rig-compress")
-        self._compress = _Compressor(zstd_level)
+        self._compress = _Compressor(zstd_level, zstd_hash_log)
         self._slots = threading.BoundedSemaphore(in_flight)
         self.in_flight_limit = in_flight
         self.chunks_by_compression: dict[str, int] = {}
@@ -348,7 +350,8 @@ class SessionWriter:
         path: the .mcap file to create (an existing file is replaced).
         compression: "zstd" (default), "lz4" or "none": the chunks' compression until `set_compression`.
         chunk_bytes: uncompressed chunk size.
-        zstd_level: this writer's zstd level (other writers in the process are unaffected).
+        zstd_level, zstd_hash_log: this writer's zstd settings (other writers in the process are
+            unaffected); hash_log None takes the level's own.
         workers: compression threads (default: one per CPU, 2 to 4).
         in_flight: chunks compressing or waiting for the disk before `write_*` waits; a crash loses
             at most these and the chunk being filled.
@@ -356,7 +359,8 @@ class SessionWriter:
 
     def __init__(self, path: str | os.PathLike, *, compression: str = "zstd",
                  chunk_bytes: int = DEFAULT_CHUNK_BYTES, zstd_level: int = DEFAULT_ZSTD_LEVEL,
-                 workers: int | None = None, in_flight: int = DEFAULT_IN_FLIGHT) -> None:
+                 zstd_hash_log: int | None = DEFAULT_ZSTD_HASH_LOG, workers: int | None = None,
+                 in_flight: int = DEFAULT_IN_FLIGHT) -> None:
         if compression not in COMPRESSIONS:
             raise ValueError(f"SessionWriter: compression must be one of {', '.join(COMPRESSIONS)}, "
                              f"not {compression!r}")
@@ -368,7 +372,8 @@ class SessionWriter:
             raise SessionError(f"{self.path}: cannot create the session file: {error.strerror}") from None
         workers = workers or max(2, min(4, os.cpu_count() or 1))
         self._writer = _ParallelChunkWriter(self._output, chunk_size=chunk_bytes, compression=compression,
-                                            zstd_level=zstd_level, workers=workers, in_flight=in_flight)
+                                            zstd_level=zstd_level, zstd_hash_log=zstd_hash_log, workers=workers,
+                                            in_flight=in_flight)
         self._writer.start(profile="ros2", library=f"{SOFTWARE_VERSION} on mcap's Writer")
         self._schemas: dict[str, Schema] = {}
         self._channels: dict[str, int] = {}
