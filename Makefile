@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench evaluate lint clean
+.PHONY: demo test bench evaluate photos lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,11 @@ bench: $(STAMP)
 # The held-out sets and the evaluation table of the bundled model (fixed seeds: same numbers for everyone).
 evaluate: $(STAMP)
 	$(PY) -m inference.evaluate --data data
+
+# Natural photographs for training and the photograph held-out sets (inference.photos): Debian's wallpaper
+# packages, installed as root (CI can; nothing is fetched at run time).
+photos:
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends mate-backgrounds plasma-workspace-wallpapers
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

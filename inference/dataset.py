@@ -12,6 +12,12 @@ times); vertical flips would reverse the readout order and are not used.
 
 `python -m inference.dataset --split train --samples 2000 --out data/train` writes shards of
 samples; the two held-out splits use textures and seeds never used for training.
+
+`--textures photos` draws the scenes from the natural photographs installed on the machine
+(`inference.photos`: its train / eval split of the images) with the sensor noise fitted to real
+recordings (`drivers.sim.event_camera.NOISE_PRESETS["realistic"]`), event px per RS px from 0.4 to
+1.2, and its own seed ranges (`PHOTO_SPLITS`); `test-clean` / `test-noisy` then name the photograph
+held-out sets, whose target times are the first, middle and last row's (`PHOTO_TARGET_ROWS`).
 """
 
 from __future__ import annotations
@@ -28,9 +34,12 @@ from drivers.events import EVENT_DTYPE
 from drivers.interface import decode_packets
 from drivers.sim import ClockModel, EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig, SyncConfig
 from drivers.sim.textures import TEXTURES
+from inference.errors import DataError
+from inference.photos import photo_split
 from inference.representations import RSTiming
 
-__all__ = ["HELD_OUT_TEXTURES", "SPLITS", "Sample", "crop_sample", "make_sample", "random_config", "true_calibration"]
+__all__ = ["HELD_OUT_TEXTURES", "MOTIONS", "PHOTO_SPLITS", "PHOTO_TARGET_ROWS", "SPLITS", "Sample", "crop_sample",
+           "make_sample", "motion_of", "photo_config", "random_config", "split_configs", "true_calibration"]
 
 HELD_OUT_TEXTURES = ("astronaut", "chelsea", "coffee", "grass")
 TRAIN_TEXTURES = tuple(t for t in TEXTURES if t not in HELD_OUT_TEXTURES)
@@ -38,6 +47,14 @@ TRAIN_TEXTURES = tuple(t for t in TEXTURES if t not in HELD_OUT_TEXTURES)
 SPLITS = {"train": (0, 1_000_000, TRAIN_TEXTURES, False),
           "test-clean": (2_000_000, 2_001_000, HELD_OUT_TEXTURES, False),
           "test-noisy": (3_000_000, 3_001_000, HELD_OUT_TEXTURES, True)}
+# Photograph sets: (first seed, end, photos.photo_split side, noisy). Seeds apart from SPLITS' ranges.
+PHOTO_SPLITS = {"train": (4_000_000, 5_000_000, "train", False),
+                "test-clean": (5_000_000, 5_001_000, "eval", False),
+                "test-noisy": (6_000_000, 6_001_000, "eval", True)}
+PHOTO_TARGET_ROWS = (0.0, 0.5, 1.0)  # held-out photograph targets: the first, middle and last row's time
+# The motion subsets of the evaluation tables, by scene: the whole view moves (pan: shake, rotation, zoom),
+# only an object moves (a fan in front of a still background), or both (objects over a slow pan).
+MOTIONS = {"pan": "global", "blade": "object", "objects": "mixed"}
 
 
 @dataclass
@@ -85,6 +102,54 @@ def random_config(seed: int, *, textures: tuple[str, ...] = TRAIN_TEXTURES, nois
                      sync=SyncConfig(enabled=False), seed=seed)
 
 
+def photo_config(seed: int, *, textures: tuple[str, ...], noisy: bool = False,
+                 size: tuple[int, int] = (192, 128)) -> SimConfig:
+    """`random_config` on photographs, with the fitted sensor noise and event px per RS px up to 1.2.
+
+    The realistic preset is the centre: background activity and hot-pixel rates are scaled by a
+    factor from 0.5 to 2 (and by 4 to 20 on the noisy side), the jitter from 0.5 to 1.5 of the fit; the
+    refractory period keeps `random_config`'s spread, which covers every fitted recording's.
+    """
+    base = random_config(seed, textures=textures, noisy=noisy, size=size)
+    rng = np.random.default_rng([seed, 13])  # its own stream: random_config's draws stay what they were
+    ev = base.events
+    if rng.random() < 0.25:  # a finer event sensor than the RS camera (up to 1.2 event px per RS px)
+        scale = float(rng.uniform(1.0, 1.2))
+        w, h = size
+        ev = dataclasses.replace(ev, scale=scale, width=int(np.ceil(w * scale)) + 8, height=int(np.ceil(h * scale)) + 8)
+    ev = ev.with_noise("realistic")
+    rate = float(rng.uniform(4, 20) if noisy else np.exp(rng.uniform(np.log(0.5), np.log(2.0))))
+    ev = dataclasses.replace(ev, background_hz=ev.background_hz * rate, hot_pixel_hz=ev.hot_pixel_hz * rate,
+                             jitter_us=ev.jitter_us * float(rng.uniform(0.5, 1.5)),
+                             refractory_us=base.events.refractory_us,  # 0-100 us: Gen3's 8-18 to Gen4's 101
+                             c_sigma=max(ev.c_sigma, base.events.c_sigma) if noisy else ev.c_sigma)
+    return dataclasses.replace(base, events=ev)
+
+
+def split_configs(split: str, textures: str = "builtin"):
+    """(first seed, end, config maker, target rows) of a split; `textures` "builtin" or "photos".
+
+    Raises:
+        DataError: photographs asked for but none installed for that side of the split.
+    """
+    if textures == "builtin":
+        lo, hi, names, noisy = SPLITS[split]
+        return lo, hi, lambda seed: random_config(seed, textures=names, noisy=noisy), None
+    if textures != "photos":
+        raise ValueError(f"textures must be builtin or photos, not {textures!r}")
+    lo, hi, side, noisy = PHOTO_SPLITS[split]
+    names = photo_split(side)
+    if side == "train":
+        names = (*names, "dead_leaves")  # procedural natural-image statistics beside the photographs
+    rows = None if side == "train" else PHOTO_TARGET_ROWS
+    return lo, hi, lambda seed: photo_config(seed, textures=names, noisy=noisy), rows
+
+
+def motion_of(config: SimConfig) -> str:
+    """The evaluation subset of a sample's motion: "global", "object" or "mixed"."""
+    return MOTIONS.get(config.scene.name, config.scene.name)
+
+
 def true_calibration(rig: SimRig) -> Calibration:
     """The rig's exact calibration (homography and clock), from the simulator's truth."""
     clock, rs = rig.config.clock, rig.config.rs
@@ -94,8 +159,12 @@ def true_calibration(rig: SimRig) -> Calibration:
                        clock_offset_us=-clock.ev_at_rs_zero * scale, line_time_us=rs.line_time_ns / 1000)
 
 
-def make_sample(config: SimConfig, *, frame: int = 2, targets: int = 3) -> Sample:
-    """Simulate up to `frame` and return it with its window's events and GS truth at random target times."""
+def make_sample(config: SimConfig, *, frame: int = 2, targets: int = 3,
+                rows: tuple[float, ...] | None = None) -> Sample:
+    """Simulate up to `frame` and return it with its window's events and GS truth at random target times.
+
+    `rows`: instead, the target times of these rows (fractions of the height: 0 the first, 1 the last).
+    """
     rig = SimRig(config)
     rng = np.random.default_rng([config.seed, 7])
     duration = float(rig.frame_start_tau(frame + 1))
@@ -106,7 +175,10 @@ def make_sample(config: SimConfig, *, frame: int = 2, targets: int = 3) -> Sampl
                       rs_frame.height)
     end = timing.t0_us + timing.window_us
     mapped = mapped[(mapped["t"] >= timing.t0_us) & (mapped["t"] < end)]
-    target_us = np.sort(timing.t0_us + rng.uniform(0, 1, targets) * timing.window_us)
+    if rows is None:
+        target_us = np.sort(timing.t0_us + rng.uniform(0, 1, targets) * timing.window_us)
+    else:
+        target_us = timing.row_mid_us()[np.rint(np.asarray(rows) * (timing.height - 1)).astype(int)]
     truth = np.stack([rig.gs_image(int(t * 1000)) for t in target_us]).astype(np.float32)
     image = rs_frame.image.astype(np.float32) / 255.0
     contrast = (config.events.c_pos + config.events.c_neg) / 2
@@ -132,9 +204,13 @@ def crop_sample(sample: Sample, x0: int, y0: int, width: int, height: int, *, fl
                   truth=np.ascontiguousarray(truth), contrast=sample.contrast)
 
 
-def write_split(out: Path, split: str, samples: int, *, first: int = 0, per_shard: int = 50) -> list[Path]:
-    """Samples first .. first + samples - 1 of `split`, in shards of `per_shard` (same index, same sample)."""
-    lo, hi, textures, noisy = SPLITS[split]
+def write_split(out: Path, split: str, samples: int, *, first: int = 0, per_shard: int = 50,
+                textures: str = "builtin") -> list[Path]:
+    """Samples first .. first + samples - 1 of `split`, in shards of `per_shard` (same index, same sample).
+
+    With `textures="photos"`, the shards are named `photos-SPLIT-*.npz` and use `PHOTO_SPLITS`.
+    """
+    lo, hi, config_of, rows = split_configs(split, textures)
     out.mkdir(parents=True, exist_ok=True)
     written = []
     end = first + samples
@@ -144,8 +220,8 @@ def write_split(out: Path, split: str, samples: int, *, first: int = 0, per_shar
             seed = lo + k
             if seed >= hi:
                 raise ValueError(f"split {split} has only {hi - lo} seeds")
-            arrays.update(make_sample(random_config(seed, textures=textures, noisy=noisy)).to_arrays(f"{k}_"))
-        path = out / f"{split}-{shard:06d}.npz"
+            arrays.update(make_sample(config_of(seed), rows=rows).to_arrays(f"{k}_"))
+        path = out / f"{'photos-' if textures == 'photos' else ''}{split}-{shard:06d}.npz"
         np.savez_compressed(path, **arrays)
         written.append(path)
     return written
@@ -157,8 +233,17 @@ def main() -> None:
     parser.add_argument("--samples", type=int, required=True)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--first", type=int, default=0, help="index of the first sample (to write a split in parts)")
+    parser.add_argument("--textures", choices=("builtin", "photos"), default="builtin",
+                        help="scene textures: scikit-image's and procedural ones, or the installed photographs "
+                             "(python -m inference.photos lists them) with the fitted sensor noise")
+    parser.add_argument("--per-shard", type=int, default=50, help="samples per .npz file")
     args = parser.parse_args()
-    for path in write_split(args.out, args.split, args.samples, first=args.first):
+    try:
+        paths = write_split(args.out, args.split, args.samples, first=args.first, textures=args.textures,
+                            per_shard=args.per_shard)
+    except DataError as error:
+        raise SystemExit(f"inference.dataset: {error}") from None
+    for path in paths:
         print(path)
 
 

@@ -42,11 +42,11 @@ class SceneConfig:
 
     def __post_init__(self) -> None:
         from drivers.sim.scenes import SCENES
-        from drivers.sim.textures import TEXTURES
+        from drivers.sim.textures import TEXTURES, is_texture
 
         if self.name not in SCENES:
             raise ValueError(f"unknown scene {self.name!r}; known: {', '.join(SCENES)}")
-        if self.texture not in TEXTURES:
+        if not is_texture(self.texture):
             raise ValueError(f"unknown texture {self.texture!r}; known: {', '.join(TEXTURES)}")
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from drivers.sim.motion import Blink, Gate, IrregularBlink, PoseSequence, SmoothMotion, placement
 from drivers.sim.scene import BladeLayer, Scene, TextureLayer
-from drivers.sim.textures import TEXTURES, charuco_board_image, load_texture
+from drivers.sim.textures import FILE_TEXTURE, TEXTURES, charuco_board_image, is_texture, load_texture
 
 __all__ = ["SCENES", "make_scene"]
 
@@ -60,7 +60,7 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
     """
     if name not in SCENES:
         raise ValueError(f"make_scene: unknown scene {name!r}; known: {', '.join(SCENES)}")
-    if texture not in TEXTURES:
+    if not is_texture(texture):
         raise ValueError(f"make_scene: unknown texture {texture!r}; known: {', '.join(TEXTURES)}")
     w, h = size
     center = ((w - 1) / 2, (h - 1) / 2)
@@ -84,7 +84,11 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
     elif name == "objects":
         layers = [plane(velocity=(0.15 * speed, 0.05 * speed))]
         for k in range(3):
-            sprite_tex = load_texture(TEXTURES[(k * 5 + seed) % 15], size=(256, 256), color=color)
+            # Objects cut from the background's photograph file (other crops), so a photograph set stays
+            # disjoint from the built-in textures; otherwise from the scikit-image photographs.
+            own = texture.startswith(FILE_TEXTURE)
+            sprite_tex = load_texture(texture if own else TEXTURES[(k * 5 + seed) % 15], size=(256, 256),
+                                      color=color, seed=seed * 3 + k + 1 if own else 0)
             radius = int(rng.uniform(0.12, 0.22) * h)
             tex, alpha = _disc_sprite(sprite_tex, radius)
             start = (rng.uniform(0.2, 0.8) * w, rng.uniform(0.25, 0.75) * h)
@@ -161,8 +165,10 @@ def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False) -> tu
     poses = []
     cells = rng.permutation([(cx, cy) for cy in (-1, 1) for cx in (-1, 0, 1)]) if cover_field else None
     for k in range(6):
-        tilt = np.array([[1, 0, 0], [0, 1, 0], [rng.uniform(-4e-4, 4e-4), rng.uniform(-4e-4, 4e-4), 1]])
-        angle, scale = rng.uniform(-0.25, 0.25), fit * rng.uniform(0.55, 0.8)
+        # Covering the field, boards are large and only a little tilted: every pose gives most corners.
+        lean, (low, high) = (2.5e-4, (0.68, 0.82)) if cover_field else (4e-4, (0.55, 0.8))
+        tilt = np.array([[1, 0, 0], [0, 1, 0], [rng.uniform(-lean, lean), rng.uniform(-lean, lean), 1]])
+        angle, scale = rng.uniform(-0.25, 0.25), fit * rng.uniform(low, high)
         c, s = scale * np.cos(angle), scale * np.sin(angle)
         rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
         # Spread the poses over the field, as a person covering the view would (the board stays inside).

@@ -1,7 +1,9 @@
 """Scene textures: real photographs shipped inside scikit-image, and procedural images.
 
 All textures are float32 linear intensity in [0, 1], (H, W) or (H, W, 3). Nothing is downloaded:
-we read only the image files that the scikit-image wheel carries in `skimage/data/`.
+we read only the image files that the scikit-image wheel carries in `skimage/data/`, or an image
+file named as `file:PATH` (a photograph collection installed on the machine, `inference.photos`),
+of which each seed takes its own crop.
 """
 
 from __future__ import annotations
@@ -11,7 +13,8 @@ from importlib import resources
 import cv2
 import numpy as np
 
-__all__ = ["PHOTOS", "TEXTURES", "charuco_board_image", "dead_leaves", "facade", "load_texture"]
+__all__ = ["FILE_TEXTURE", "PHOTOS", "TEXTURES", "charuco_board_image", "dead_leaves", "facade", "is_texture",
+           "load_texture"]
 
 # Photographs bundled in the scikit-image wheel (no network needed).
 PHOTOS = {
@@ -21,6 +24,29 @@ PHOTOS = {
     "rocket": "rocket.jpg", "text": "text.png", "motorcycle": "motorcycle_left.png",
 }
 TEXTURES = (*PHOTOS, "dead_leaves", "checker", "facade")
+FILE_TEXTURE = "file:"  # prefix of a texture that is an image file's path
+
+
+def is_texture(name: str) -> bool:
+    """A name `load_texture` knows, or an image file named with the `file:` prefix."""
+    return name in TEXTURES or name.startswith(FILE_TEXTURE)
+
+
+def _file_texture(path: str, size: tuple[int, int] | None, color: bool, seed: int) -> np.ndarray:
+    """A seeded crop (a quarter of the image's area up to all of it, of `size`'s aspect) of an image file."""
+    raw = cv2.imread(path, cv2.IMREAD_COLOR)
+    if raw is None:
+        raise ValueError(f"load_texture: {path}: not a readable image file")
+    raw = cv2.cvtColor(raw, cv2.COLOR_BGR2RGB if color else cv2.COLOR_BGR2GRAY)
+    if size is not None:
+        rng = np.random.default_rng([seed, 17])
+        h, w = raw.shape[:2]
+        aspect = size[1] / size[0]
+        ch = int(min(h, w / aspect) * np.sqrt(rng.uniform(0.25, 1.0)))
+        cw = min(w, int(round(ch * aspect)))
+        y0, x0 = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
+        raw = raw[y0:y0 + ch, x0:x0 + cw]
+    return _srgb_to_linear(raw)
 
 
 def _srgb_to_linear(img: np.ndarray) -> np.ndarray:
@@ -111,6 +137,8 @@ def load_texture(name: str, *, size: tuple[int, int] | None = None, color: bool 
     elif name == "checker":
         img = _checker(size or (1024, 1024))
         img = np.dstack([img] * 3) if color else img
+    elif name.startswith(FILE_TEXTURE):
+        img = _file_texture(name[len(FILE_TEXTURE):], size, color, seed)
     elif name in PHOTOS:
         path = resources.files("skimage.data") / PHOTOS[name]
         raw = cv2.imdecode(np.frombuffer(path.read_bytes(), np.uint8), cv2.IMREAD_COLOR)
