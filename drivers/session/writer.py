@@ -302,7 +302,8 @@ class _ParallelChunkWriter(McapWriter):
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="rig-compress")
         self._compress = _Compressor(zstd_level, zstd_hash_log)
         self._slots = threading.BoundedSemaphore(in_flight)
-        self.in_flight_limit = in_flight
+        self._count_lock = threading.Lock()
+        self._in_flight = 0
         self.chunks_by_compression: dict[str, int] = {}
         # The library's own compression is never used: chunks are compressed by _Compressor.
         super().__init__(self._disk, chunk_size=chunk_size, compression=CompressionType.NONE)
@@ -312,30 +313,35 @@ class _ParallelChunkWriter(McapWriter):
         if not builder or builder.num_messages == 0:
             return
         self._slots.acquire()  # first, so an interrupt here leaves the chunk whole for the next call
+        with self._count_lock:
+            self._in_flight += 1
         try:
-            self._Writer__flush()  # records made before this chunk go to the disk before it
+            self._Writer__flush()  # records made before this chunk go to the disk before it (or raise its error)
+            data = builder.end()
+            indexes = list(builder.message_indices.values()) if self._Writer__index_types & IndexType.MESSAGE else []
+            compression = self.compression
+            pending = _PendingChunk(self._pool.submit(self._compress, data, compression), compression,
+                                    builder.message_start_time, builder.message_end_time, len(data), indexes)
+            builder.reset()
+            self._Writer__statistics.chunk_count += 1
+            self.chunks_by_compression[compression] = self.chunks_by_compression.get(compression, 0) + 1
+            self._disk.put_chunk(pending)
         except BaseException:
-            self._slots.release()
+            self._chunk_written(None)  # the disk thread never got this chunk: free its slot
             raise
-        data = builder.end()
-        indexes = list(builder.message_indices.values()) if self._Writer__index_types & IndexType.MESSAGE else []
-        compression = self.compression
-        pending = _PendingChunk(self._pool.submit(self._compress, data, compression), compression,
-                                builder.message_start_time, builder.message_end_time, len(data), indexes)
-        builder.reset()
-        self._Writer__statistics.chunk_count += 1
-        self.chunks_by_compression[compression] = self.chunks_by_compression.get(compression, 0) + 1
-        self._disk.put_chunk(pending)
 
     def _chunk_written(self, index: ChunkIndex | None) -> None:
         """From the disk thread: a chunk's index once on disk, then None when its slot is free."""
         if index is None:
+            with self._count_lock:
+                self._in_flight -= 1
             self._slots.release()
         elif self._Writer__index_types & IndexType.CHUNK:
             self._Writer__chunk_indices.append(index)
 
     def in_flight(self) -> int:
-        return self.in_flight_limit - self._slots._value
+        with self._count_lock:
+            return self._in_flight
 
     def close(self) -> None:
         """Stop the threads (after `finish`, or after a failure) and close the file."""
