@@ -70,9 +70,15 @@ class RecordingResult:
         lines = [f"recorded {self.wall_s:.1f} s: {f.items} frames, {e.items} event packets "
                  f"({e.events / 1e6:.2f} M events, {e.bytes / 1e6:.1f} MB); "
                  f"drops: frames {f.dropped}, event packets {e.dropped}"]
-        for period in self.compression[1:]:
-            lines.append(f"falling behind: {period['compression']} compression from {period['from_s']:.1f} s "
-                         f"for {period['seconds']:.1f} s ({period['chunks']} chunks)")
+        if len(self.compression) > 1:  # the details, period by period, are in the `recording` metadata
+            first = self.compression[0]["compression"]
+            spent: dict[str, list[float]] = {}
+            for period in self.compression[1:]:
+                if period["compression"] != first:
+                    spent.setdefault(period["compression"], []).append(period["seconds"])
+            lines.append(f"falling behind from {self.compression[1]['from_s']:.1f} s: chunks got " + ", ".join(
+                f"{name} for {sum(times):.1f} s ({len(times)} time{'s' if len(times) > 1 else ''})"
+                for name, times in spent.items()) + f" instead of {first}")
         for name, s in (("frames", f), ("events", e)):
             if s.error:
                 lines.append(f"{name} stream failed: {s.error}")

@@ -210,7 +210,7 @@ def test_falling_behind_degrades_compression_before_dropping(tmp_path, rig_data,
     assert result.frames.dropped == 0 and result.frames.items == 300
     order = [p["compression"] for p in result.compression]
     assert order[:3] == ["zstd", "lz4", "none"]
-    assert "falling behind: lz4 compression" in result.summary()
+    assert "falling behind from " in result.summary() and "chunks got lz4 for " in result.summary()
     assert 0 < result.frames.queue_high_water <= 40
     with SessionReader(path) as s:
         meta = s.metadata()["recording"]
