@@ -18,7 +18,6 @@ behind; `chunks_by_compression` counts what each got.
 from __future__ import annotations
 
 import errno
-import fcntl
 import json
 import mmap
 import os
@@ -150,6 +149,8 @@ class _DirectOutput:
             try:
                 done += os.pwrite(self._fd, view[done:], offset + done)
             except OSError as error:
+                import fcntl  # only where O_DIRECT exists, which is also where fcntl does
+
                 flags = fcntl.fcntl(self._fd, fcntl.F_GETFL)
                 if error.errno != errno.EINVAL or not flags & os.O_DIRECT:
                     raise
