@@ -7,7 +7,7 @@
 Each sink opens its file on the first frame it is given, so a run refused before that writes
 nothing. The MCAP uses the ROS 2 profile like our sessions (sensor_msgs/msg/Image, header.stamp =
 target time on the RS clock); the rerun recording puts RS input, window events and GS output on one
-`rs_time` timeline. A new output format is one class here with a `kind`, added to `SINKS`.
+`rs_time` timeline. A new output format is one `_FileSink` subclass here with a `kind`, added to `SINKS`.
 """
 
 from __future__ import annotations
@@ -53,96 +53,113 @@ def _bgr(image: np.ndarray) -> np.ndarray:
     return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
 
 
-class PngSink:
-    kind = "png"
+class _FileSink:
+    """A sink whose file opens on its first frame (so a refused run leaves nothing behind)."""
+
+    kind = ""
+    filename = ""  # in the output folder
 
     def __init__(self, out_dir: Path, context: SinkContext) -> None:
-        self.path = out_dir / "frames"
-        self._opened = False
+        self.path, self.context, self._handle = out_dir / self.filename, context, None
 
     def add(self, result: Corrected) -> None:
-        self.path.mkdir(parents=True, exist_ok=True)
-        self._opened = True
-        for k, image in enumerate(result.gs):
-            cv2.imwrite(str(gs_png_path(self.path, result.window.index, k)), _bgr(image))
+        if self._handle is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._handle = self._open(result)
+        self._write(self._handle, result)
 
     def close(self) -> Path | None:
-        return self.path if self._opened else None
+        if self._handle is None:
+            return None
+        self._finish(self._handle)
+        self._handle = None
+        return self.path
+
+    def _open(self, first: Corrected):
+        raise NotImplementedError
+
+    def _write(self, handle, result: Corrected) -> None:
+        raise NotImplementedError
+
+    def _finish(self, handle) -> None:
+        pass
 
 
-class Mp4Sink:
+class PngSink(_FileSink):
+    kind = "png"
+    filename = "frames"
+
+    def _open(self, first: Corrected) -> Path:
+        self.path.mkdir(exist_ok=True)
+        return self.path
+
+    def _write(self, folder: Path, result: Corrected) -> None:
+        for k, image in enumerate(result.gs):
+            cv2.imwrite(str(gs_png_path(folder, result.window.index, k)), _bgr(image))
+
+
+class Mp4Sink(_FileSink):
     kind = "mp4"
+    filename = "gs.mp4"
 
-    def __init__(self, out_dir: Path, context: SinkContext) -> None:
-        self.path, self._fps, self._video = out_dir / "gs.mp4", context.fps, None
-
-    def add(self, result: Corrected) -> None:
-        if self._video is None:
-            self._video = self._encoder()
-        for image in result.gs:
-            self._video.write(image)
-
-    def _encoder(self):
+    def _open(self, first: Corrected):
         """The one place the MP4 encoder is chosen (H.264 through PyAV: browsers and players play it)."""
         from inference.video import VideoWriter
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        return VideoWriter(self.path, fps=self._fps)
+        return VideoWriter(self.path, fps=self.context.fps)
 
-    def close(self) -> Path | None:
-        if self._video is None:
-            return None
-        self._video.close()
-        return self.path
+    def _write(self, video, result: Corrected) -> None:
+        for image in result.gs:
+            video.write(image)
+
+    def _finish(self, video) -> None:
+        video.close()
 
 
-class McapSink:
+class McapSink(_FileSink):
     kind = "mcap"
+    filename = "corrected.mcap"
 
-    def __init__(self, out_dir: Path, context: SinkContext) -> None:
-        self.path, self._provenance = out_dir / "corrected.mcap", context.provenance
-        self._file = self._writer = self._schema = None
+    def _open(self, first: Corrected):
+        from mcap.writer import CompressionType
+        from mcap_ros2.writer import Writer
 
-    def add(self, result: Corrected) -> None:
-        if self._writer is None:
-            from mcap.writer import CompressionType
-            from mcap_ros2.writer import Writer
+        file = open(self.path, "wb")  # noqa: SIM115 - closed in _finish()
+        writer = Writer(file, compression=CompressionType.ZSTD)
+        schema = writer.register_msgdef(messages.IMAGE_TYPE, messages.MSGDEFS[messages.IMAGE_TYPE])
+        writer.add_metadata("correction", {k: json.dumps(v) for k, v in self.context.provenance.items()})
+        return file, writer, schema
 
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-            self._writer = Writer(self._file, compression=CompressionType.ZSTD)
-            self._schema = self._writer.register_msgdef(messages.IMAGE_TYPE, messages.MSGDEFS[messages.IMAGE_TYPE])
-            self._writer.add_metadata("correction", {k: json.dumps(v) for k, v in self._provenance.items()})
+    def _write(self, handle, result: Corrected) -> None:
+        _, writer, schema = handle
         window = result.window
         encoding = "mono8" if result.gs[0].ndim == 2 else "rgb8"
         for t, image in zip(window.targets_us, result.gs, strict=True):
             log_ns = int((window.host_time_ns or round(window.timing.t0_us * 1000)) + (t - window.timing.t0_us) * 1000)
             msg = messages.image_message(image, encoding, int(round(t * 1000)), "gs")
-            self._writer.write_message(messages.GS_IMAGE_TOPIC, self._schema, msg, log_time=log_ns,
-                                       publish_time=log_ns)
+            writer.write_message(messages.GS_IMAGE_TOPIC, schema, msg, log_time=log_ns, publish_time=log_ns)
 
-    def close(self) -> Path | None:
-        if self._writer is None:
-            return None
-        self._writer.finish()
-        self._file.close()
-        return self.path
+    def _finish(self, handle) -> None:
+        file, writer, _ = handle
+        writer.finish()
+        file.close()
 
 
-class RerunSink:
+class RerunSink(_FileSink):
     kind = "rerun"
+    filename = "correction.rrd"
 
-    def __init__(self, out_dir: Path, context: SinkContext) -> None:
-        self.path, self._name, self._recording = out_dir / "correction.rrd", context.name, None
-
-    def add(self, result: Corrected) -> None:
+    def _open(self, first: Corrected):
         import rerun as rr
 
-        if self._recording is None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._recording = rr.RecordingStream("hybrid_rig_correct", recording_id=self._name)
-            self._recording.save(str(self.path))
-        rec, window = self._recording, result.window
+        recording = rr.RecordingStream("hybrid_rig_correct", recording_id=self.context.name)
+        recording.save(str(self.path))
+        return recording
+
+    def _write(self, rec, result: Corrected) -> None:
+        import rerun as rr
+
+        window = result.window
         rs, events = window.rs, window.events
         rec.set_time("rs_time", timestamp=np.datetime64(int(round(window.timing.t0_us * 1000)), "ns"))
         rec.log("rs/image", rr.Image(rs))
@@ -152,12 +169,9 @@ class RerunSink:
             rec.set_time("rs_time", timestamp=np.datetime64(int(round(t * 1000)), "ns"))
             rec.log("gs/image", rr.Image(image))
 
-    def close(self) -> Path | None:
-        if self._recording is None:
-            return None
-        self._recording.flush()
-        self._recording.disconnect()
-        return self.path
+    def _finish(self, rec) -> None:
+        rec.flush()
+        rec.disconnect()
 
 
 SINKS: dict[str, type] = {sink.kind: sink for sink in (PngSink, Mp4Sink, McapSink, RerunSink)}

@@ -83,22 +83,22 @@ def test_shards_in_process_match_one_pass_and_a_rerun_resumes(scene, tiny_model_
     assert second.reports[str(tmp_path / "batch")]["per_frame"] == one["per_frame"]  # scores included
 
 
-def test_ray_with_two_workers_gives_the_in_process_pngs(scene, tiny_model_path, tmp_path):
+def test_ray_with_two_workers_gives_the_in_process_pngs(scene, tiny_model_path, tmp_path, capsys):
+    # `rig correct A B --ray --workers 2`: a local Ray cluster with two workers, against the same command in-process.
     pytest.importorskip("ray", reason="ray is an optional extra (pip install '.[ray]')")
-    from inference.ray_runner import RayOptions, RayRunner
+    import json
 
     session, calib = scene
-    plan = plan_correction(session, calib, times=TargetTimes(count=2))
-    local = correct_batch([Job(plan, tmp_path / "local")], InProcessRunner(Unroller.load(tiny_model_path)),
-                          PNG_ONLY, shard_frames=2)
-    runner = RayRunner(RayOptions(workers=2, model=str(tiny_model_path), retries=1))
-    try:
-        on_ray = correct_batch([Job(plan, tmp_path / "ray")], runner, PNG_ONLY, shard_frames=2)
-    finally:
-        runner.close()
-    assert not on_ray.failed and "2 workers" in runner.description
-    assert _same_pngs(tmp_path / "local", tmp_path / "ray")
-    assert on_ray.reports[str(tmp_path / "ray")]["per_frame"] == local.reports[str(tmp_path / "local")]["per_frame"]
+    argv = ["correct", str(session), str(session), "--calib", str(calib), "--model", str(tiny_model_path),
+            "--times", "2", "--outputs", "png", "--shard-frames", "2"]
+    assert main([*argv, "--out", str(tmp_path / "local")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "ray"), "--ray", "--workers", "2"]) == 0
+    assert "on Ray, 2 workers" in capsys.readouterr().out
+    for name in ("scene-0", "scene-1"):
+        local, on_ray = tmp_path / "local" / name, tmp_path / "ray" / name
+        assert _same_pngs(local, on_ray)
+        reports = [json.loads((d / "report.json").read_text())["per_frame"] for d in (local, on_ray)]
+        assert reports[0] == reports[1]
 
 
 def test_cli_several_sessions_a_list_and_no_ray(scene, tiny_model_path, tmp_path, monkeypatch, capsys):
