@@ -120,12 +120,27 @@ def _connect(address: str | None) -> None:
     """Start a local Ray (no address) or join the cluster at `address`; a one-line error if it cannot."""
     import ray
 
+    if address and address != "auto":
+        _check_reachable(address)
     try:
         ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
     except (ConnectionError, RuntimeError, ValueError) as error:
         where = f"the Ray cluster at {address}" if address else "a local Ray instance"
         first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise RigError(f"cannot reach {where}: {first}") from None
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail fast on an address nothing listens at: Ray itself retries a dead one for minutes."""
+    import socket
+
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise RigError(f"--ray {address}: expected HOST:PORT (the head node's GCS port, 6379 by default) or auto")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as error:
+        raise RigError(f"cannot reach the Ray cluster at {address}: {error.strerror or error}") from None
 
 
 def _cause(error: Exception) -> Exception:

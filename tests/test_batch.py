@@ -125,3 +125,13 @@ def test_cli_refuses_a_session_without_calibration(scene, tmp_path, capsys):
     assert main(["correct", str(tmp_path / "none*.mcap"), "--calib", "c.json", "--out", str(tmp_path / "out")]) == 1
     assert "no session matches" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_cli_unreachable_ray_address_is_one_line(scene, tmp_path, capsys):
+    pytest.importorskip("ray", reason="ray is an optional extra (pip install '.[ray]')")
+    session, calib = scene
+    assert main(["correct", str(session), "--calib", str(calib), "--out", str(tmp_path / "out"),
+                 "--ray", "127.0.0.1:1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("rig: error: cannot reach the Ray cluster at 127.0.0.1:1")
+    assert not (tmp_path / "out").exists()
