@@ -3,6 +3,13 @@
 `python -m inference.export --checkpoint RUN/checkpoint.pt [--out inference/models/evunroll-small.pt]`
 writes the scripted model and `<name>.card.json` beside it: architecture and size, training
 configuration and steps, the file's SHA-256, and (filled by `inference.evaluate`) the evaluation table.
+
+The same weights also go out as a `torch.export` archive, `<name>.pt2` (`export_pt2`; `--pt2-from
+MODEL.pt` makes one from an existing TorchScript file): two exported programs, `prepare` (per RS
+frame) and `at_time` (per target time), with dynamic height and width, plus `config.json`.
+`Unroller.load` takes either file. TorchScript stays the bundled format; torch 2.13 marks
+`torch.jit` deprecated, and `torch.export` (with AOTInductor, `torch._inductor.aoti_compile_and_package`,
+where a compiled artifact is wanted) is what replaces it.
 """
 
 from __future__ import annotations
@@ -17,10 +24,67 @@ import torch
 from inference.network import EvUnroll, EvUnrollConfig
 from inference.unroller import BUNDLED_MODEL
 
-__all__ = ["export_checkpoint"]
+__all__ = ["JIT_DEPRECATION", "PT2_PROGRAMS", "export_checkpoint", "export_pt2", "network_from_torchscript"]
+
+PT2_PROGRAMS = ("prepare", "at_time")
+JIT_DEPRECATION = ("torch 2.13 marks torch.jit (TorchScript) deprecated: the same weights are exported with "
+                   "torch.export as a .pt2 archive beside this file, which Unroller.load also takes; new "
+                   "deployments should use the .pt2 (or an AOTInductor package made from it).")
 
 
-def export_checkpoint(checkpoint: Path, out: Path = BUNDLED_MODEL) -> Path:
+class _Method(torch.nn.Module):
+    """One of EvUnroll's exported methods as a module's forward, which is what torch.export traces."""
+
+    def __init__(self, model: EvUnroll, method: str) -> None:
+        super().__init__()
+        self.model = model
+        self.method = method
+
+    def forward(self, *args):
+        return getattr(self.model, self.method)(*args)
+
+
+def export_pt2(model: EvUnroll, out: Path) -> Path:
+    """Write `model` as a torch.export archive (`prepare` and `at_time`, any padded height and width)."""
+    from torch.export import Dim
+    from torch.export.pt2_archive._package import package_pt2
+
+    model = model.eval()
+    config = model.config_dict
+    c, n = int(config["channels"]), int(config["bins"])
+    multiple = max(1 << model.depth, 4)  # the Unroller pads to this; the LSTM runs at a quarter
+    h, w = Dim("h", min=1, max=4096), Dim("w", min=1, max=4096)
+    size = (2 * multiple, 3 * multiple)
+    image = {2: multiple * h, 3: multiple * w}
+    with torch.no_grad():
+        rs, stack, row_stack = torch.rand(1, c, *size), torch.randn(1, n, *size), torch.randn(1, n, *size)
+        prepare = torch.export.export(_Method(model, "prepare"), (rs, stack, row_stack),
+                                      dynamic_shapes=((image, image, image),))
+        base, memory = model.prepare(rs, stack, row_stack)
+        at_time_inputs = (base, memory, torch.randn(1, n, *size), torch.rand(1, 2, *size), torch.randn(1, 1, *size),
+                          torch.tensor([0.4]))
+        quarter = {3: multiple // 4 * h, 4: multiple // 4 * w}
+        at_time = torch.export.export(_Method(model, "at_time"), at_time_inputs,
+                                      dynamic_shapes=((image, quarter, image, image, image, None),))
+    meta = {"config": dict(config), "format_version": int(model.format_version)}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    package_pt2(str(out), exported_programs={"prepare": prepare, "at_time": at_time},
+                extra_files={"config.json": json.dumps(meta)})
+    return out
+
+
+def network_from_torchscript(path: Path) -> EvUnroll:
+    """The EvUnroll network holding a TorchScript export's weights (to re-export them as .pt2)."""
+    scripted = torch.jit.load(str(path), map_location="cpu")
+    net = dict(scripted.config_dict)
+    model = EvUnroll(EvUnrollConfig(channels=net["channels"], width=net["width"], depth=net["depth"],
+                                    bins=net["bins"], deblur=bool(net["deblur"])))
+    model.load_state_dict(scripted.state_dict())
+    return model.eval()
+
+
+def export_checkpoint(checkpoint: Path, out: Path = BUNDLED_MODEL, *, pt2: bool = False) -> Path:
+    """TorchScript `out`, its card, and (with `pt2`, the CLI's default) the same weights as `out.pt2`."""
     saved = torch.load(checkpoint, map_location="cpu", weights_only=True)  # tensors and plain data only: no pickle code
     net = saved["network"]
     model = EvUnroll(EvUnrollConfig(channels=net["channels"], width=net["width"], depth=net["depth"],
@@ -42,17 +106,27 @@ def export_checkpoint(checkpoint: Path, out: Path = BUNDLED_MODEL) -> Path:
                      "init": saved["state"].get("init")},
         "evaluation": None,
         "trust": "TorchScript runs code when loaded: use the bundled file or files you made yourself.",
+        "formats": {"torchscript": out.name, "torch_export": out.with_suffix(".pt2").name if pt2 else None,
+                    "note": JIT_DEPRECATION},
     }
+    if pt2:
+        export_pt2(model, out.with_suffix(".pt2"))
     out.with_suffix(".card.json").write_text(json.dumps(card, indent=2) + "\n")
     return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", type=Path, required=True)
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint", type=Path, help="a training run's checkpoint.pt")
+    source.add_argument("--pt2-from", type=Path, help="write only MODEL.pt2 from this TorchScript file's weights")
     parser.add_argument("--out", type=Path, default=BUNDLED_MODEL)
+    parser.add_argument("--no-pt2", action="store_true", help="TorchScript only")
     args = parser.parse_args()
-    print(export_checkpoint(args.checkpoint, args.out))
+    if args.pt2_from:
+        print(export_pt2(network_from_torchscript(args.pt2_from), args.pt2_from.with_suffix(".pt2")))
+        return
+    print(export_checkpoint(args.checkpoint, args.out, pt2=not args.no_pt2))
 
 
 if __name__ == "__main__":

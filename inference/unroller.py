@@ -7,7 +7,8 @@
 `rs_image` is HxW or HxWx3 uint8; `events` use the CD dtype, already in RS pixels and on the RS clock
 (`calib.Calibration.map_events`); one uint8 image per target time comes back, same shape as the
 input. The per-frame work is done once for all target times. TorchScript files run code: load only
-the bundled model or files you trust.
+the bundled model or files you trust. A `.pt2` file (the same weights exported with `torch.export`
+by `inference.export`) loads the same way and gives the same output.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ class Unroller:
 
     @classmethod
     def load(cls, path: str | os.PathLike | None = None, *, device: str = "cpu") -> Unroller:
-        """Load a TorchScript EvUnroll file (default: the bundled model).
+        """Load a TorchScript EvUnroll file (default: the bundled model), or its `.pt2` torch.export archive.
 
         Raises:
             ModelError: missing, corrupt, or not an EvUnroll export; or the device is unavailable.
@@ -58,9 +59,11 @@ class Unroller:
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ModelError(f"device {device!r} requested but no CUDA device is available; use --device cpu")
         try:
-            module = torch.jit.load(str(path), map_location=device)
+            module = _ExportedEvUnroll.load(path, device) if path.suffix == ".pt2" else torch.jit.load(
+                str(path), map_location=device)
         except Exception as error:  # noqa: BLE001 - torch raises many types for a bad file
-            raise ModelError(f"{path}: not a loadable TorchScript model ({type(error).__name__})") from None
+            kind = "torch.export archive" if path.suffix == ".pt2" else "TorchScript model"
+            raise ModelError(f"{path}: not a loadable {kind} ({type(error).__name__})") from None
         for needed in ("prepare", "at_time", "config_dict"):
             if not hasattr(module, needed):
                 raise ModelError(f"{path}: not an EvUnroll export (no {needed}); export it with inference.export")
@@ -149,6 +152,37 @@ class Unroller:
                         else:
                             outputs[b, k, c] = result[0]
         return outputs
+
+
+class _ExportedEvUnroll:
+    """A `.pt2` export's two programs behind the TorchScript module's interface (prepare, at_time, config)."""
+
+    def __init__(self, programs: dict, meta: dict) -> None:
+        self._prepare, self._at_time = programs["prepare"], programs["at_time"]
+        self.config_dict = meta["config"]
+        self.format_version = meta["format_version"]
+
+    @classmethod
+    def load(cls, path: Path, device: str) -> _ExportedEvUnroll:
+        import json
+
+        from torch.export.passes import move_to_device_pass
+        from torch.export.pt2_archive._package import load_pt2
+
+        contents = load_pt2(str(path))
+        meta = json.loads(contents.extra_files["config.json"])
+        programs = {name: move_to_device_pass(contents.exported_programs[name], device).module()
+                    for name in ("prepare", "at_time")}
+        return cls(programs, meta)
+
+    def prepare(self, rs, stack, row_stack):
+        return self._prepare(rs, stack, row_stack)
+
+    def at_time(self, rs, memory, split, tmap, integral, target):
+        return self._at_time(rs, memory, split, tmap, integral, target)
+
+    def eval(self) -> _ExportedEvUnroll:
+        return self  # exported programs are already in inference mode
 
 
 def _to_u8(planes: np.ndarray, ndim: int) -> np.ndarray:

@@ -1,0 +1,70 @@
+"""The torch.export archive (.pt2) of a model gives what its TorchScript file gives, through Unroller.load."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from inference import Unroller
+from inference.errors import ModelError
+from inference.evaluate import timing_frame
+from inference.export import JIT_DEPRECATION, export_pt2, network_from_torchscript
+from inference.features import as_tensor, network_inputs
+from inference.network import EvUnroll, EvUnrollConfig
+
+
+@pytest.fixture(scope="module")
+def both(tmp_path_factory):
+    """One tiny untrained network, scripted and exported (the .pt2 from the scripted file's weights)."""
+    root = tmp_path_factory.mktemp("pt2")
+    torch.manual_seed(3)
+    model = EvUnroll(EvUnrollConfig(width=4, depth=2, bins=4)).eval()
+    with torch.no_grad():  # a visible learned contrast, so the synthesis branch is not the identity
+        model.contrast.fill_(0.3)
+    script = root / "tiny.pt"
+    torch.jit.script(model).save(str(script))
+    return script, export_pt2(network_from_torchscript(script), root / "tiny.pt2")
+
+
+def _largest_difference(a: Unroller, b: Unroller, image, events, timing, targets) -> float:
+    """Largest |difference| of the raw float outputs (per-frame state and every branch at every target)."""
+    inputs = network_inputs(image[None] / 255.0, events, timing, targets, bins=a.bins)
+    with torch.no_grad():
+        tensors = [as_tensor(x, multiple=a.multiple) for x in (inputs.image, inputs.stack, inputs.row_stack)]
+        (base_a, mem_a), (base_b, mem_b) = a.module.prepare(*tensors), b.module.prepare(*tensors)
+        worst = max(float((base_a - base_b).abs().max()), float((mem_a - mem_b).abs().max()))
+        for t in inputs.targets:
+            per = [as_tensor(x, multiple=a.multiple) for x in (t.split, t.time_map, t.integral)]
+            target = torch.tensor([t.t_norm], dtype=torch.float32)
+            made_a = a.module.at_time(base_a, mem_a, *per, target)
+            made_b = b.module.at_time(base_b, mem_b, *per, target)
+            worst = max(worst, *(float((x - y).abs().max()) for x, y in zip(made_a, made_b, strict=True)))
+    return worst
+
+
+def test_torchscript_and_pt2_give_the_same_output(both):
+    script, archive = both
+    a, b = Unroller.load(script), Unroller.load(archive)
+    assert a.bins == b.bins == 4 and a.multiple == b.multiple
+    for size in ((56, 40), (72, 33)):  # two sizes: the archive's height and width are dynamic
+        image, events, timing = timing_frame(*size, events_per_pixel=2.0, seed=1)
+        targets = [timing.t0_us + 0.2 * timing.window_us, timing.t0_us + 0.9 * timing.window_us]
+        assert _largest_difference(a, b, image, events, timing, targets) <= 1e-4
+        made_a, made_b = a.correct(image, events, timing, targets), b.correct(image, events, timing, targets)
+        for x, y in zip(made_a, made_b, strict=True):
+            assert np.abs(x.astype(int) - y.astype(int)).max() <= 1  # uint8 rounding of values 1e-4 apart
+
+
+def test_a_broken_pt2_is_one_clear_error(tmp_path):
+    bad = tmp_path / "bad.pt2"
+    bad.write_bytes(b"PK\x03\x04 not really a zip")
+    with pytest.raises(ModelError, match=r"bad.pt2: not a loadable torch.export archive"):
+        Unroller.load(bad)
+
+
+def test_card_says_torchscript_is_deprecated_and_what_replaces_it(tiny_model_path):
+    card = json.loads(tiny_model_path.with_suffix(".card.json").read_text())
+    assert card["formats"]["note"] == JIT_DEPRECATION and "torch.export" in JIT_DEPRECATION
