@@ -7,6 +7,12 @@ full model. Also times the model on CPU (milliseconds per GS frame at 640x360, e
 per RS frame so the per-frame work is shared as in use). The held-out sets are generated on first
 use from fixed seeds and textures never used in training (`inference.dataset`), so anyone gets the
 same numbers. The table goes into the model card (`<model>.card.json` and `.card.md`).
+
+Where photographs are installed (`inference.photos`, `make photos`), two more held-out sets are
+scored: photographs the training split never uses, with the fitted sensor noise (clean) and with
+4-20x its background rates (noisy), targets at the first, middle and last row's time. Every set
+also gets a per-subset table (`subset_table`): global / object / mixed motion and, where the
+targets are rows, first / middle / last row, with the RS input and Eq. 4 beside the model.
 """
 
 from __future__ import annotations
@@ -20,17 +26,22 @@ import numpy as np
 import torch
 from skimage.metrics import structural_similarity
 
-from inference.dataset import write_split
+from inference.dataset import PHOTO_SPLITS, PHOTO_TARGET_ROWS, SPLITS, motion_of, random_config, write_split
+from inference.errors import DataError
 from inference.physics import physics_unroll
 from inference.representations import RSTiming
 from inference.scoring import psnr
 from inference.train import load_samples
 from inference.unroller import BUNDLED_MODEL, Unroller
 
-__all__ = ["METHODS", "evaluate_samples", "psnr", "time_per_frame", "timing_frame", "write_card"]
+__all__ = ["METHODS", "PHOTO_HELD_OUT", "evaluate_samples", "psnr", "score_frames", "subset_table", "time_per_frame",
+           "timing_frame", "write_card"]
 
 METHODS = ("rs", "physics", "flow", "synthesis", "full")
 HELD_OUT = {"test-clean": 60, "test-noisy": 60}
+PHOTO_HELD_OUT = {"photos-clean": ("test-clean", 60), "photos-noisy": ("test-noisy", 60)}  # set: (split, samples)
+ROW_NAMES = dict(zip(PHOTO_TARGET_ROWS, ("first row", "middle row", "last row"), strict=True))
+SUBSET_METHODS = ("rs", "physics", "full")
 
 
 def evaluate_samples(unroller: Unroller, samples) -> dict:
@@ -39,21 +50,74 @@ def evaluate_samples(unroller: Unroller, samples) -> dict:
     The model is scored through `Unroller.correct_branches`, the code `rig correct` runs (its inputs,
     padding, tiling and uint8 output), with the branches' own outputs alongside the full model's.
     """
-    scores = {m: {"psnr": [], "ssim": []} for m in METHODS}
-    for sample in samples:
+    return _mean_table(score_frames(unroller, samples))
+
+
+def _mean_table(frames: list[dict]) -> dict:
+    table = {m: {key: round(float(np.mean([f[m][key] for f in frames])), 4) for key in ("psnr", "ssim")}
+             for m in METHODS}
+    table["frames"] = len(frames)
+    return table
+
+
+def score_frames(unroller: Unroller, samples, tags=None) -> list[dict]:
+    """One record per GS frame: {method: {"psnr", "ssim"}, "sample": i, "target": k, "tags": ...}.
+
+    `tags[i]` (optional) is a list of labels for sample i (its motion, say) that the record carries.
+    """
+    records = []
+    for i, sample in enumerate(samples):
         physics = physics_unroll(sample.rs, sample.events, sample.timing, sample.targets_us,
                                  contrast=sample.contrast)
         rs = np.rint(sample.rs * 255).astype(np.uint8)  # the samples' RS frames are 8-bit images scaled to [0, 1]
         made = unroller.correct_branches(rs, sample.events, sample.timing, sample.targets_us)
         for k, truth in enumerate(sample.truth):
             outputs = (made["flow"][k] / 255.0, made["synthesis"][k] / 255.0, made["full"][k] / 255.0)
+            record = {"sample": i, "target": k, "tags": list(tags[i]) if tags is not None else []}
             for method, image in zip(METHODS, (sample.rs, physics[k], *outputs), strict=True):
                 image = np.clip(image, 0, 1)
-                scores[method]["psnr"].append(psnr(image, truth))
-                scores[method]["ssim"].append(float(structural_similarity(image, truth, data_range=1.0)))
-    table = {m: {key: round(float(np.mean(v)), 4) for key, v in s.items()} for m, s in scores.items()}
-    table["frames"] = len(scores["rs"]["psnr"])
+                record[method] = {"psnr": psnr(image, truth),
+                                  "ssim": float(structural_similarity(image, truth, data_range=1.0))}
+            records.append(record)
+    return records
+
+
+def subset_table(records: list[dict], *, rows: tuple[float, ...] | None = None) -> dict:
+    """{subset: {"frames": n, method: mean PSNR, "gain": full - physics}} for all, each motion and each row.
+
+    `rows`: the samples' target rows in order (fractions of the height), when the targets are rows.
+    """
+    subsets: dict[str, list[dict]] = {"all": records}
+    for record in records:
+        labels = list(record["tags"])
+        if rows is not None:
+            labels.append(ROW_NAMES.get(rows[record["target"]], f"row {rows[record['target']]:g}"))
+        for label in labels:
+            subsets.setdefault(label, []).append(record)
+    order = ["all", "global", "object", "mixed", *ROW_NAMES.values()]
+    table = {}
+    for name in sorted(subsets, key=lambda n: order.index(n) if n in order else len(order)):
+        group = subsets[name]
+        row = {"frames": len(group)}
+        row.update({m: round(float(np.mean([r[m]["psnr"] for r in group])), 2) for m in SUBSET_METHODS})
+        row["gain"] = round(row["full"] - row["physics"], 2)
+        table[name] = row
     return table
+
+
+def format_subset_table(name: str, table: dict) -> str:
+    lines = [f"| {name} | GS frames | RS input | Eq. 4 physics | full model | model - Eq. 4 |",
+             "|---|---|---|---|---|---|"]
+    for subset, row in table.items():
+        lines.append(f"| {subset} | {row['frames']} | {row['rs']:.2f} | {row['physics']:.2f} | {row['full']:.2f} | "
+                     f"{row['gain']:+.2f} |")
+    return "\n".join(lines)
+
+
+def split_motions(split: str, count: int, *, photos: bool = False) -> list[list[str]]:
+    """Each held-out sample's motion subset, from its seed (the scene is drawn before the texture)."""
+    lo = (PHOTO_SPLITS if photos else SPLITS)[split][0]
+    return [[motion_of(random_config(lo + i))] for i in range(count)]
 
 
 def timing_frame(width: int, height: int, *, readout_us: float = 14_400.0, exposure_us: float = 2000.0,
@@ -83,11 +147,37 @@ def time_per_frame(unroller: Unroller, *, size: tuple[int, int] = (640, 360), ta
     return 1000 * best / targets
 
 
-def held_out(folder: Path, split: str) -> list:
+def held_out(folder: Path, split: str, *, samples: int | None = None, textures: str = "builtin") -> list:
     """The held-out split, generated into `folder` on first use (fixed seeds: the same for everyone)."""
     if not list(folder.glob("*.npz")):
-        write_split(folder, split, HELD_OUT[split])
+        write_split(folder, split, samples or HELD_OUT[split], textures=textures)
     return load_samples(folder)
+
+
+def evaluate_sets(unroller: Unroller, data: Path, *, sizes: dict[str, int] | None = None, log=print) -> dict:
+    """{"sets": {name: evaluate_samples table}, "subsets": {name: subset_table}} over every held-out set.
+
+    The photograph sets are skipped, with a line saying why, where no photographs are installed.
+    `sizes` overrides the number of samples per set (for a quick look, 0 to leave a set out; the card
+    uses the defaults).
+    """
+    sizes = sizes or {}
+    plans = [(name, name, HELD_OUT[name], "builtin") for name in HELD_OUT]
+    plans += [(name, split, n, "photos") for name, (split, n) in PHOTO_HELD_OUT.items()]
+    sets, subsets = {}, {}
+    for name, split, n, textures in plans:
+        n = sizes.get(name, n)
+        if n <= 0:
+            continue
+        try:
+            samples = held_out(data / name, split, samples=n, textures=textures)[:n]
+        except DataError as error:
+            log(f"{name}: skipped ({error})")
+            continue
+        records = score_frames(unroller, samples, split_motions(split, len(samples), photos=textures == "photos"))
+        sets[name] = _mean_table(records)
+        subsets[name] = subset_table(records, rows=PHOTO_TARGET_ROWS if textures == "photos" else None)
+    return {"sets": sets, "subsets": subsets}
 
 
 def format_table(results: dict) -> str:
@@ -128,6 +218,8 @@ def write_card(model: Path, evaluation: dict) -> Path:
           "", format_table(evaluation["sets"]), "",
           f"CPU time: {evaluation['ms_per_gs_frame_cpu']:.0f} ms per GS frame at 640x360 "
           f"({evaluation['targets_per_rs_frame']} target times per RS frame, {evaluation['threads']} threads).", ""]
+    for name, table in (evaluation.get("subsets") or {}).items():
+        md += [f"### {name}: PSNR (dB) by subset", "", format_subset_table(name, table), ""]
     model.with_suffix(".card.md").write_text("\n".join(md))
     return card_path
 
@@ -137,14 +229,22 @@ def main() -> None:
     parser.add_argument("--model", type=Path, default=BUNDLED_MODEL)
     parser.add_argument("--data", type=Path, default=Path("data"), help="folder holding the held-out splits")
     parser.add_argument("--no-card", action="store_true", help="print only; leave the model card alone")
+    parser.add_argument("--samples", type=int, help="score only the first N samples of each set (a quick look; "
+                        "implies --no-card)")
     args = parser.parse_args()
     unroller = Unroller.load(args.model)
-    sets = {split: evaluate_samples(unroller, held_out(args.data / split, split)) for split in HELD_OUT}
-    evaluation = {"sets": sets, "ms_per_gs_frame_cpu": round(time_per_frame(unroller), 1), "targets_per_rs_frame": 8,
+    sizes = {name: args.samples for name in (*HELD_OUT, *PHOTO_HELD_OUT)} if args.samples else None
+    # A quick look writes its smaller sets apart, so the full sets are never cut short by one.
+    data = args.data / f"first-{args.samples}" if args.samples else args.data
+    scored = evaluate_sets(unroller, data, sizes=sizes)
+    sets = scored["sets"]
+    evaluation = {**scored, "ms_per_gs_frame_cpu": round(time_per_frame(unroller), 1), "targets_per_rs_frame": 8,
                   "threads": torch.get_num_threads()}
     print(format_table(sets))
+    for name, table in scored["subsets"].items():
+        print(format_subset_table(name, table))
     print(f"{evaluation['ms_per_gs_frame_cpu']:.0f} ms per GS frame (640x360, CPU, {evaluation['threads']} threads)")
-    if not args.no_card:
+    if not args.no_card and not args.samples:
         print(write_card(args.model, evaluation))
 
 

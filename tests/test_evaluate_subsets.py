@@ -1,0 +1,43 @@
+"""The held-out evaluation's per-subset tables, and the photograph sets scored through the Unroller."""
+
+from __future__ import annotations
+
+import pytest
+
+from inference import Unroller
+from inference.dataset import PHOTO_TARGET_ROWS
+from inference.evaluate import PHOTO_HELD_OUT, evaluate_sets, format_subset_table, split_motions, subset_table
+
+
+def _record(sample: int, target: int, motion: str, rs: float, physics: float, full: float) -> dict:
+    scores = {"rs": rs, "physics": physics, "flow": 0.0, "synthesis": 0.0, "full": full}
+    return {"sample": sample, "target": target, "tags": [motion],
+            **{m: {"psnr": v, "ssim": 0.5} for m, v in scores.items()}}
+
+
+def test_subsets_group_by_motion_and_row():
+    records = [_record(0, k, "global", 20 + k, 25 + k, 28 + k) for k in range(3)]
+    records += [_record(1, k, "object", 30, 33, 33.5) for k in range(3)]
+    table = subset_table(records, rows=PHOTO_TARGET_ROWS)
+    assert list(table) == ["all", "global", "object", "first row", "middle row", "last row"]
+    assert table["all"]["frames"] == 6 and table["global"]["frames"] == 3 and table["last row"]["frames"] == 2
+    assert table["global"]["gain"] == pytest.approx(3.0)
+    assert table["object"]["gain"] == pytest.approx(0.5)
+    assert table["first row"]["rs"] == pytest.approx(25.0)  # (20 + 30) / 2
+    assert "| object | 3 | 30.00 | 33.00 | 33.50 | +0.50 |" in format_subset_table("set", table)
+    assert "first row" not in subset_table(records)  # random target times: no row subsets
+
+
+def test_photograph_sets_are_scored_per_subset(tmp_path):
+    logs = []
+    sizes = {"test-clean": 0, "test-noisy": 0, "photos-clean": 1, "photos-noisy": 1}
+    scored = evaluate_sets(Unroller.load(), tmp_path, sizes=sizes, log=logs.append)
+    assert set(scored["sets"]) == set(PHOTO_HELD_OUT) and not logs
+    for name, (split, _) in PHOTO_HELD_OUT.items():
+        table = scored["subsets"][name]
+        motion = split_motions(split, 1, photos=True)[0][0]
+        assert set(table) == {"all", motion, "first row", "middle row", "last row"}
+        assert table["all"]["frames"] == 3 == scored["sets"][name]["frames"]
+        assert {"rs", "physics", "full", "gain"} <= set(table["all"])
+    # Generated once from fixed seeds: a second run reads the same files.
+    assert sorted(p.name for p in (tmp_path / "photos-clean").glob("*.npz")) == ["photos-test-clean-000000.npz"]
