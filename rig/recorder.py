@@ -209,12 +209,21 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
     stopped_by, error = "end", None
     last_progress = 0.0
     truth_count = 0
+    merge = _TimeOrderedMerge(streams) if streams and not live else None
     try:
         if markers:
             _mark(writer, markers, "start", marks)
         while True:
             wrote = False
-            for s in streams:
+            if merge is not None:
+                # Replayed and simulated sources: write in host-time order, as live cameras would
+                # arrive, so frames and events share chunks and one damaged chunk costs a slice of
+                # time rather than most of one stream.
+                picked = merge.next_item()
+                if picked is not None:
+                    wrote = True
+                    truth_count += _write(writer, *picked)
+            for s in streams if merge is None else ():
                 try:
                     item = s.queue.get_nowait()
                 except queue.Empty:
@@ -231,7 +240,7 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
                     _mark(writer, markers, "stop", marks)
                 stop.set()
             if not wrote:
-                if all(s.done.is_set() and s.queue.empty() for s in streams):
+                if all(s.done.is_set() and s.queue.empty() for s in streams) and not (merge and merge.heads):
                     break
                 time.sleep(0.002)
             if progress and elapsed - last_progress >= 0.5:
@@ -246,6 +255,8 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
         for t in threads:
             t.join(timeout=5)
         if stopped_by == "interrupt":
+            for held in merge.drain() if merge is not None else ():
+                _write(writer, *held)
             _drain(writer, streams)
         end = time.monotonic()
         for s in streams:
@@ -265,6 +276,37 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
         result.error = result.error or f"cannot finish {writer.path}: {err.strerror or err}"
         result.stopped_by = "disk"
     return result
+
+
+class _TimeOrderedMerge:
+    """Takes the earliest (host time) of the streams' next items, once every unfinished stream has one."""
+
+    def __init__(self, streams: list[_Stream]) -> None:
+        self.streams = streams
+        self.heads: dict[str, tuple[_Stream, object]] = {}
+
+    def next_item(self) -> tuple[_Stream, object] | None:
+        for s in self.streams:
+            if s.name not in self.heads:
+                try:
+                    self.heads[s.name] = (s, s.queue.get_nowait())
+                except queue.Empty:
+                    pass
+        # A stream that is done sets `done` only after its last put, so done + empty means no more items.
+        if not self.heads or any(s.name not in self.heads and not (s.done.is_set() and s.queue.empty())
+                                 for s in self.streams):
+            return None
+        name = min(self.heads, key=lambda n: _host_ns(self.heads[n][1]))
+        return self.heads.pop(name)
+
+    def drain(self) -> list[tuple[_Stream, object]]:
+        held = list(self.heads.values())
+        self.heads.clear()
+        return held
+
+
+def _host_ns(item: object) -> int:
+    return item.host_time_ns if isinstance(item, RSFrame | EventPacket) else item[2]  # truth: (image, rs, host)
 
 
 def _is_live(source: object) -> bool:
