@@ -306,7 +306,10 @@ class _TimeOrderedMerge:
 
 
 def _host_ns(item: object) -> int:
-    return item.host_time_ns if isinstance(item, RSFrame | EventPacket) else item[2]  # truth: (image, rs, host)
+    # The log time the writer gives each item: frames without a host time fall back to exposure start.
+    if isinstance(item, RSFrame):
+        return item.host_time_ns or item.exposure_start_ns
+    return item.host_time_ns if isinstance(item, EventPacket) else item[2]  # truth: (image, rs_ns, host_ns)
 
 
 def _is_live(source: object) -> bool:

@@ -279,3 +279,27 @@ def test_disk_error_is_raised_to_the_writer_in_one_line(tmp_path, rig_data, monk
         writer.finish()
     with pytest.raises(OSError):
         writer.finish()
+
+
+def test_unpaced_sources_are_written_in_host_time_order(tmp_path):
+    """Simulated and replayed streams reach the file interleaved in time, as live cameras' do: one
+    damaged chunk then costs a slice of time of both streams, not most of one stream."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    from rig.simulate import simulate_session
+
+    path = tmp_path / "s.mcap"
+    config = SimConfig(rs=RSCameraConfig(width=96, height=64), events=EventCameraConfig(width=96, height=64))
+    simulate_session(path, config, 0.5, truth_per_frame=0, chunk_bytes=64 * 1024)
+    topics, in_file_order = {}, []
+    with open(path, "rb") as f:
+        for item in StreamReader(f).records:  # chunks are opened in place: records in file order
+            if isinstance(item, Channel):
+                topics[item.id] = item.topic
+            elif isinstance(item, Message) and topics[item.channel_id] in (messages.IMAGE_TOPIC,
+                                                                                messages.EVENTS_TOPIC):
+                in_file_order.append((topics[item.channel_id], item.log_time))
+    times = [t for _, t in in_file_order]
+    assert times == sorted(times)
+    assert {topic for topic, _ in in_file_order} == {messages.IMAGE_TOPIC, messages.EVENTS_TOPIC}
