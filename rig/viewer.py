@@ -71,14 +71,22 @@ def session_to_rerun(session_path: str | os.PathLike, rrd_path: str | os.PathLik
         rec.set_time(clock, timestamp=np.datetime64(int(sensor_ns), "ns"))
 
     with SessionReader(session_path) as session:
+        clocks = []  # (exposure start, host time) of each frame: puts the truth on host_time too
         for frame in session.frames():
             at(frame.host_time_ns, "rs_time", frame.exposure_start_ns)
             rec.log("rs/image", rr.Image(_to_u8(frame.image, frame.bit_depth)))  # Bayer shown as its mosaic
+            clocks.append((frame.exposure_start_ns, frame.host_time_ns))
             logged += 1
+        starts = np.array([c[0] for c in clocks], np.int64)
         for t_ns, image in session.truth_images():
-            rec.reset_time()
-            rec.set_time("rs_time", timestamp=np.datetime64(int(t_ns), "ns"))
-            rec.log("truth/gs_image", rr.Image((np.clip(image, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)))
+            k = max(int(np.searchsorted(starts, t_ns, side="right")) - 1, 0) if len(starts) else None
+            if k is None:
+                rec.reset_time()
+                rec.set_time("rs_time", timestamp=np.datetime64(int(t_ns), "ns"))
+            else:  # the frame's own host/RS pairing: the truth shows beside the frame it belongs to
+                at(clocks[k][1] + (t_ns - clocks[k][0]), "rs_time", t_ns)
+            # Linear, like the RS counts beside it.
+            rec.log("truth/gs_image", rr.Image(np.rint(np.clip(image, 0, 1) * 255).astype(np.uint8)))
             logged += 1
         pending, window_end, last_host = [], None, 0
         for d in decode_packets(session.packets()):
