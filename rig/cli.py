@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rig", description="Hybrid rolling-shutter + event camera rig: calibrate, record, correct.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars (for scripts)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     from rig.commands import calibrate, correct, devices, export, import_capture, info, record, recover, view
@@ -67,6 +68,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     warnings.showwarning = _print_warning
+    from rig import progress
+
+    progress.set_quiet(args.quiet)
     run: Callable[[argparse.Namespace], int] = args.run
     try:
         return run(args)

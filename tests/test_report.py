@@ -205,13 +205,31 @@ def test_rerun_layout_puts_rs_events_and_gs_side_by_side(corrected, tmp_path):
 
 
 
-def test_rig_correct_report_flag(corrected, tiny_model_path, tmp_path):
+def test_rig_correct_report_flag(corrected, tiny_model_path, tmp_path, capsys):
     from rig.cli import main
 
     root, calib, _ = corrected
     out = tmp_path / "out"
-    assert main(["correct", str(root / "scene.mcap"), "--calib", str(calib), "--out", str(out), "--times", "2",
-                 "--frames", "0:2", "--model", str(tiny_model_path), "--report"]) == 0
+    assert main(["--quiet", "correct", str(root / "scene.mcap"), "--calib", str(calib), "--out", str(out), "--times",
+                 "2", "--frames", "0:2", "--model", str(tiny_model_path), "--report"]) == 0
+    printed = capsys.readouterr()
+    assert "index.html" in printed.out and "correcting" not in printed.err  # --quiet: no progress bar
     page = (out / "index.html").read_text()
     assert page.count("data:video/mp4;base64,") == 2 and "Scores per frame" in page
     assert _probe(out / "comparison.mp4")[4] == 4  # 2 RS frames x 2 GS frames
+
+
+def test_progress_bars_rate_eta_and_quiet(monkeypatch, capsys):
+    from rig import progress
+
+    monkeypatch.delenv("RIG_QUIET", raising=False)
+    progress.set_quiet(False)
+    bar = progress.bar(4, desc="working", unit="frame")
+    bar.update(2)
+    assert not bar.disable and "frame/s" in str(bar) and "<" in str(bar)  # rate, and the time left
+    bar.close()
+    progress.set_quiet(True)
+    assert progress.bar(4, desc="working", unit="frame").disable
+    progress.set_quiet(False)
+    monkeypatch.setenv("RIG_QUIET", "1")
+    assert progress.bar(4, desc="working", unit="frame").disable

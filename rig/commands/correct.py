@@ -112,12 +112,11 @@ def _runner(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from inference.batch import Job, correct_batch
     from inference.pipeline import RunSettings
     from inference.plan import TargetTimes, plan_correction
     from inference.unroller import Unroller
+    from rig import progress
 
     times = TargetTimes.parse(args.times_us, absolute=True) if args.times_us else TargetTimes.parse(args.times)
     settings = RunSettings(tile=args.tile or None, outputs=tuple(o.strip() for o in args.outputs.split(",")
@@ -127,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     plans = [plan_correction(session, calib, times=times, frames=args.frames) for session, calib in pairs]
     jobs = [Job(plan, out) for plan, out in zip(plans, _out_dirs(args.out, [s for s, _ in pairs]), strict=True)]
     runner = _runner(args)
-    bar = tqdm(total=sum(len(p.frames) for p in plans), unit="frame", desc="correcting", leave=False)
+    bar = progress.bar(sum(len(p.frames) for p in plans), unit="frame", desc="correcting")
     try:
         result = correct_batch(jobs, runner, settings, shard_frames=args.shard_frames, progress=bar.update)
     finally:
