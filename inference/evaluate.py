@@ -206,8 +206,10 @@ def write_card(model: Path, evaluation: dict) -> Path:
           f"- Training: {training.get('steps')} steps on simulated samples (`python -m inference.dataset --split "
           f"train`), stages flow / synthesis / refine / joint, config `{json.dumps(training.get('config', {}))}`",
           f"- Data: {training.get('samples')} simulated 192x128 samples (randomised sensor, motion, scenes, event "
-          "sensors from 0.4 to 1 event px per RS px; textures and seeds disjoint from the held-out sets), crops 64 px "
-          f"wide at full height, horizontal flips; {(training.get('wall_s') or 0) / 60:.0f} min on 2 CPU cores"
+          "sensors from 0.4 to 1 event px per RS px; textures and seeds disjoint from the held-out sets), crops "
+          f"{training.get('config', {}).get('crop', 64)} px "
+          f"wide at full height, horizontal flips; {(training.get('wall_s') or 0) / 60:.0f} min on "
+          f"{training.get('hardware') or '2 CPU cores'}"
           + (f", starting from a run of {init['steps']} steps on "
              f"{init.get('data') or str(init['samples']) + ' samples'} ({init['seconds'] / 60:.0f} min)"
              if (init := training.get("init")) else ""),
@@ -218,6 +220,23 @@ def write_card(model: Path, evaluation: dict) -> Path:
           "", format_table(evaluation["sets"]), "",
           f"CPU time: {evaluation['ms_per_gs_frame_cpu']:.0f} ms per GS frame at 640x360 "
           f"({evaluation['targets_per_rs_frame']} target times per RS frame, {evaluation['threads']} threads).", ""]
+    if "ms_per_gs_frame_gpu" in evaluation:
+        md += [f"GPU time: {evaluation['ms_per_gs_frame_gpu']:.1f} ms per GS frame at 640x360 on {evaluation['gpu']}.",
+               ""]
+    if evaluation.get("note"):
+        md += [f"Note: {evaluation['note']}.", ""]
+    data = card.get("data") or {}
+    if data.get("photographs"):
+        md += ["## Training images", "", "| collection | images | licence |", "|---|---|---|"]
+        md += [f"| {c['collection']} | {c['images']} | {c['licence']} |" for c in data["photographs"]]
+        md += ["", "Photographs split for good by name (`inference.photos`); the evaluation side is never trained on.",
+               ""]
+    if data.get("sensor_noise"):
+        noise = ", ".join(f"{k} {v:g}" for k, v in data["sensor_noise"].items())
+        md += ["## Sensor noise", "", f"Fitted to real Prophesee recordings (`python -m drivers.sim.noise_fit`, "
+               f"`docs/sensor-noise.md`): {noise}; training draws around it.", ""]
+    if card.get("formats", {}).get("note"):
+        md += ["## Formats", "", card["formats"]["note"], ""]
     for name, table in (evaluation.get("subsets") or {}).items():
         md += [f"### {name}: PSNR (dB) by subset", "", format_subset_table(name, table), ""]
     model.with_suffix(".card.md").write_text("\n".join(md))

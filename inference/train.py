@@ -40,6 +40,7 @@ class TrainConfig:
     width: int = 8
     depth: int = 3
     checkpoint_every: int = 200
+    device: str = "cpu"  # "cuda" on a GPU machine; batches are built on the CPU and moved
 
 
 def load_samples(folder: Path) -> list[Sample]:
@@ -131,9 +132,10 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint.pt"
     torch.manual_seed(config.seed)
-    model = EvUnroll(EvUnrollConfig(width=config.width, depth=config.depth))
+    model = EvUnroll(EvUnrollConfig(width=config.width, depth=config.depth)).to(config.device)
     state = {"stage": 0, "step": 0, "history": []}
-    saved = torch.load(checkpoint, weights_only=True) if checkpoint.exists() else None  # no pickle code
+    saved = (torch.load(checkpoint, weights_only=True, map_location=config.device)  # no pickle code
+             if checkpoint.exists() else None)
     if saved is not None:
         model.load_state_dict(saved["model"])
         state = saved["state"]
@@ -164,7 +166,8 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
             rng = np.random.default_rng([config.seed, state["stage"], state["step"]])  # resumable batches
             for group in optimiser.param_groups:  # linear decay to a tenth within each stage
                 group["lr"] = base_lr * (1.0 - 0.9 * state["step"] / max(steps, 1))
-            loss = stage_loss(model, stage, make_batch(samples, rng, config.batch, config.crop, bins=model.bins))
+            batch = make_batch(samples, rng, config.batch, config.crop, bins=model.bins)
+            loss = stage_loss(model, stage, tuple(t.to(config.device) for t in batch))
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
@@ -217,8 +220,12 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--init", type=Path, help="start from this checkpoint's weights (fine-tune)")
+    parser.add_argument("--depth", type=int, default=TrainConfig.depth)
+    parser.add_argument("--crop", type=int, default=TrainConfig.crop)
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
     args = parser.parse_args()
-    config = TrainConfig(width=args.width, batch=args.batch, seed=args.seed, lr=args.lr,
+    config = TrainConfig(width=args.width, batch=args.batch, seed=args.seed, lr=args.lr, depth=args.depth,
+                         crop=args.crop, device=args.device,
                          **({"steps_per_stage": tuple(args.steps)} if args.steps else {}))
     path = train(args.data, args.out, config, init=args.init)
     print(json.dumps({"checkpoint": str(path)}))
