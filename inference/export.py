@@ -115,6 +115,21 @@ def export_checkpoint(checkpoint: Path, out: Path = BUNDLED_MODEL, *, pt2: bool 
     return out
 
 
+def _note_pt2_in_card(model: Path) -> None:
+    """Record the .pt2 beside an existing model in its card (and re-render the card's page)."""
+    card_path = model.with_suffix(".card.json")
+    if not card_path.is_file():
+        return
+    card = json.loads(card_path.read_text())
+    card["formats"] = {"torchscript": model.name, "torch_export": model.with_suffix(".pt2").name,
+                       "note": JIT_DEPRECATION}
+    card_path.write_text(json.dumps(card, indent=2) + "\n")
+    if card.get("evaluation"):
+        from inference.evaluate import write_card
+
+        write_card(model, card["evaluation"])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     source = parser.add_mutually_exclusive_group(required=True)
@@ -125,6 +140,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.pt2_from:
         print(export_pt2(network_from_torchscript(args.pt2_from), args.pt2_from.with_suffix(".pt2")))
+        _note_pt2_in_card(args.pt2_from)
         return
     print(export_checkpoint(args.checkpoint, args.out, pt2=not args.no_pt2))
 

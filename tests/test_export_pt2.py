@@ -68,3 +68,15 @@ def test_a_broken_pt2_is_one_clear_error(tmp_path):
 def test_card_says_torchscript_is_deprecated_and_what_replaces_it(tiny_model_path):
     card = json.loads(tiny_model_path.with_suffix(".card.json").read_text())
     assert card["formats"]["note"] == JIT_DEPRECATION and "torch.export" in JIT_DEPRECATION
+
+
+def test_the_bundled_pt2_gives_the_bundled_models_output():
+    from inference.unroller import BUNDLED_MODEL
+
+    archive = BUNDLED_MODEL.with_suffix(".pt2")
+    if not archive.is_file():
+        pytest.skip("no .pt2 bundled beside the TorchScript model")
+    a, b = Unroller.load(BUNDLED_MODEL), Unroller.load(archive)
+    image, events, timing = timing_frame(64, 48, events_per_pixel=1.0, seed=2)
+    targets = [timing.t0_us + 0.5 * timing.window_us]
+    assert _largest_difference(a, b, image, events, timing, targets) <= 1e-4
