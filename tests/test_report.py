@@ -233,3 +233,20 @@ def test_progress_bars_rate_eta_and_quiet(monkeypatch, capsys):
     progress.set_quiet(False)
     monkeypatch.setenv("RIG_QUIET", "1")
     assert progress.bar(4, desc="working", unit="frame").disable
+
+
+def test_report_page_of_a_session_without_truth(corrected, tmp_path):
+    """A session without truth images: RS | corrected and the zoom, no scores; still one self-contained file."""
+    from rig.report import build_report
+
+    root, calib, report = corrected
+    simulate_session(tmp_path / "real.mcap", RIG, 0.1, truth_per_frame=0)  # same rig and seed: the same frames
+    scores = ("psnr_rs", "psnr_corrected", "ssim_rs", "ssim_corrected")
+    plain = {k: v for k, v in report.items() if k not in scores}
+    plain["per_frame"] = [{k: v for k, v in r.items() if k not in scores} for r in report["per_frame"]]
+    written = build_report(tmp_path / "real.mcap", calib, plain, tmp_path / "page" / "index.html")
+    page = (tmp_path / "page" / "index.html").read_text()
+    assert "Scores per frame" not in page and "PSNR" not in page  # (the rig is still simulated: its errors show)
+    assert page.count("data:video/mp4;base64,") == 2
+    width = _probe(written["comparison_video"])[2]
+    assert width == 2 * 96 + 6  # two columns: RS input | corrected
