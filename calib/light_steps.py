@@ -38,6 +38,7 @@ _MIN_LEVEL_SPAN = 0.12  # of full scale: a pixel whose levels differ less does n
 _REGION_ROWS = 16  # RS rows each side of an edge whose event pixels time its burst
 _MIN_ROW_SPREAD = 0.25  # of the frame height: edges this far apart give the line time
 _MIN_DRIFT_SPAN_US = 500_000.0  # steps spread over this long give the drift
+_MIN_PAIRS, _MAX_RMS_US = 6, 100.0  # fewer pairs, or a wider spread, is a wrong pairing (a step is a few us)
 _LED_RUN = 8  # an LED's bursts come in runs at least this long
 _FAST_BURSTS_S = 0.05  # same-polarity bursts closer than this are an LED's; a blinking monitor is slower
 
@@ -247,7 +248,7 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
         The sync (method `light steps`, residuals per pair) and, with `fit_line_time` and band edges
         over at least a quarter of the rows, the line time (else None).
     Raises:
-        CalibrationError: fewer than 4 light steps seen by both cameras.
+        CalibrationError: fewer than 6 light steps seen by both cameras, or pairs that do not line up.
     """
     steps = rs_light_steps(frames)
     if len(steps) < 4:
@@ -285,9 +286,13 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
         clock = SyncResult(scale, offset, SyncMethod.LIGHT_STEPS).clock
         window = np.minimum(window, 500.0)
     residual = (steps.base_us + line * steps.row - clock.rs_us(events))[kept]
+    rms = float(np.sqrt(np.mean(residual**2)))
+    if kept.sum() < _MIN_PAIRS or rms > _MAX_RMS_US:
+        raise CalibrationError(f"light steps in the frames and bursts in the events do not line up ({int(kept.sum())} "
+                               f"pairs, residual RMS {rms:.0f} us)")
     led = led[kept]
     sync = SyncResult(scale=scale, offset_us=offset, method=SyncMethod.LIGHT_STEPS, pairs=int(kept.sum()),
-                      residual_rms_us=float(np.sqrt(np.mean(residual**2))), residuals_us=residual.tolist(),
+                      residual_rms_us=rms, residuals_us=residual.tolist(),
                       residual_times_us=events[kept].tolist(),
                       steps={"board": int((~led).sum()), "led": int(led.sum()),
                              "unpaired": int(len(steps) - kept.sum())})
@@ -296,5 +301,5 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
     after_mid = clock.rs_us(events[kept]) - steps.base_us[kept]
     rows = steps.row[kept]
     return sync, LineTimeResult(line_time_us=line, row0_offset_us=0.0, edges_used=int(kept.sum()),
-                                residual_rms_rows=float(np.sqrt(np.mean(residual**2)) / line),
+                                residual_rms_rows=rms / line,
                                 reported_line_time_us=reported, rows=rows.tolist(), times_us=after_mid.tolist())

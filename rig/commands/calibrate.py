@@ -7,6 +7,8 @@
   rig calibrate all SESSION --out calib.json
 
 Each step prints its residuals and saves a plot beside the calibration file (calib.sync.png, ...).
+Every step is `calib.calibrate.calibrate_rig` (the steps need each other), recording only its part;
+the last line says where each part came from.
 """
 
 from __future__ import annotations
@@ -49,10 +51,6 @@ def run_board(args: argparse.Namespace) -> int:
         raise OSError(f"{args.out}: cannot write the board image")
     print(f"wrote {args.out} ({args.size[0]}x{args.size[1]}); show it full screen, blinking with black")
     return 0
-
-
-def _plot(args, name: str) -> Path | None:
-    return None if args.no_plots else args.out.with_suffix(f".{name}.png")
 
 
 def run_step(args: argparse.Namespace) -> int:
