@@ -62,19 +62,28 @@ class VideoWriter:
         pad = ((0, self._stream.height - rgb.shape[0]), (0, self._stream.width - rgb.shape[1]), (0, 0))
         if any(p[1] for p in pad):
             rgb = np.pad(rgb, pad, mode="edge")
-        picture = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
-        for packet in self._stream.encode(picture):
-            self._container.mux(packet)
+        self._mux(av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24"))
         self.frames += 1
+
+    def _mux(self, picture) -> None:
+        """Encode one picture (None: flush) into the file; FFmpeg opens the file lazily, so errors come here."""
+        try:
+            for packet in self._stream.encode(picture):
+                self._container.mux(packet)
+        except OSError as error:
+            raise RigError(f"{self.path}: cannot write the video ({error.strerror or error})") from None
 
     def close(self) -> Path | None:
         """Flush the encoder and finish the file; returns its path, or None when no frame came."""
         if self._container is None:
             return None
-        for packet in self._stream.encode():
-            self._container.mux(packet)
-        self._container.close()
-        self._container = self._stream = None
+        try:
+            self._mux(None)
+            self._container.close()
+        except OSError as error:
+            raise RigError(f"{self.path}: cannot write the video ({error.strerror or error})") from None
+        finally:
+            self._container = self._stream = None
         return self.path
 
     def __enter__(self) -> VideoWriter:

@@ -58,6 +58,16 @@ def test_video_is_h264_yuv420p_with_even_size(tmp_path):
             video.write(np.zeros((8, 8), np.float32))
 
 
+def test_video_that_cannot_be_written_is_one_line_naming_the_file(tmp_path):
+    from drivers.errors import RigError
+
+    path = tmp_path / "missing" / "gs.mp4"  # FFmpeg opens the file lazily: the error may come at any frame or close
+    with pytest.raises(RigError, match=r"missing/gs.mp4: cannot write the video \(No such file"):
+        with VideoWriter(path) as video:
+            for _ in range(3):
+                video.write(np.zeros((8, 8), np.uint8))
+
+
 def test_city_scene_leans_under_rolling_shutter():
     """The demo's scene: in the RS frame the street's verticals lean, each row shifted by speed x its delay."""
     import cv2
