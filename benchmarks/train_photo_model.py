@@ -20,7 +20,10 @@ Steps, each resumable (rerun the same command after a stop and it goes on where 
    threads (and on the GPU, where there is one). The last lines name the best model whose CPU time
    is within 1 s per GS frame: the one to bundle (copy its files over `inference/models/evunroll-small.*`).
 
-Needs the photographs installed (`make photos`); without them step 1 stops with that message.
+Needs the photographs installed (`make photos`), or on a machine that cannot install them a copy
+(`python -m inference.photos --copy-to data/photos` here, carry `data/photos`, and run with
+`RIG_PHOTOS=data/photos`); with scikit-image's alone it says so and goes on. On a GPU machine the
+venv needs a CUDA build of torch 2.13 (the project pins a CPU build): without one it trains on the CPU.
 """
 
 from __future__ import annotations
@@ -76,9 +79,17 @@ def _write_shard(job: tuple[str, str, int, int, int]) -> str:
 
 def make_data(out: Path, budget: Budget, workers: int, log) -> None:
     """Every shard of the training set not written yet, in parallel."""
-    from inference.photos import photo_split
+    from inference.photos import find_photos, photo_split
 
     photo_split("train")  # fails here, with the install hint, when no photographs are installed
+    counts: dict[str, int] = {}
+    for photo in find_photos():
+        if photo.split == "train":
+            counts[photo.collection] = counts.get(photo.collection, 0) + 1
+    log("training photographs: " + ", ".join(f"{c} {n}" for c, n in counts.items()))
+    if set(counts) == {"scikit-image"}:
+        log("WARNING: only scikit-image's photographs: install them (make photos) or set RIG_PHOTOS to a copy "
+            "(python -m inference.photos --copy-to DIR)")
     out.mkdir(parents=True, exist_ok=True)
     jobs = []
     for textures, total, prefix in (("photos", budget.photo_samples, "photos-train"),

@@ -5,6 +5,9 @@ draws scene textures from photographs. Nothing is downloaded: this module only l
 collections that Debian packages and Python wheels put on disk, and uses whatever it finds
 (`python -m inference.photos` lists them). Install the Debian ones with
 `apt-get install mate-backgrounds plasma-workspace-wallpapers` (`make photos` does it as root).
+For a machine that cannot install them (an offline GPU box), `python -m inference.photos --copy-to
+DIR` copies the chosen files (13 MB) into DIR in the same layout, and `RIG_PHOTOS=DIR` there makes
+this module read them from DIR instead of the system folders (same names, so the same split).
 
 Sources (licences from each package's `/usr/share/doc/PKG/copyright`, the wallpapers' `metadata.json`
 and the docstrings of `skimage.data`):
@@ -38,17 +41,22 @@ textures either.
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import importlib.util
+import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 from drivers.sim.textures import FILE_TEXTURE, PHOTOS
 from inference.errors import DataError
 
-__all__ = ["COLLECTIONS", "EVAL_SHARE", "Photo", "PhotoCollection", "find_photos", "photo_split"]
+__all__ = ["COLLECTIONS", "EVAL_SHARE", "PHOTOS_ENV", "Photo", "PhotoCollection", "copy_photos", "find_photos",
+           "photo_split"]
 
 EVAL_SHARE = 0.2
+PHOTOS_ENV = "RIG_PHOTOS"  # a folder made by copy_photos, read instead of the system folders
 # The simulated held-out sets' textures (inference.dataset.HELD_OUT_TEXTURES; dataset imports this module).
 _HELD_OUT = ("astronaut", "chelsea", "coffee", "grass")
 
@@ -121,7 +129,13 @@ def _collection_photos(collection: PhotoCollection, root: Path) -> list[Photo]:
 
 
 def find_photos(*, roots: dict[str, Path] | None = None) -> list[Photo]:
-    """Every photograph installed here, in a fixed order (`roots` overrides a collection's folder, for tests)."""
+    """Every photograph installed here, in a fixed order.
+
+    `roots` overrides a collection's folder (tests); without it, `$RIG_PHOTOS/<collection>` where
+    that variable is set.
+    """
+    if roots is None and os.environ.get(PHOTOS_ENV):
+        roots = {c.name: Path(os.environ[PHOTOS_ENV]) / c.name for c in COLLECTIONS}
     photos = [Photo(f"scikit-image/{name}", name, "scikit-image", "CC0 / public domain (skimage.data docs)")
               for name in PHOTOS]
     for collection in COLLECTIONS:
@@ -153,7 +167,27 @@ def photo_split(split: str, photos: list[Photo] | None = None) -> tuple[str, ...
     return chosen
 
 
+def copy_photos(out: Path) -> int:
+    """Copy the installed collections' chosen files into `out/<collection>/...` (their layout); returns the count."""
+    count = 0
+    for collection in COLLECTIONS:
+        root = Path(collection.root)
+        for photo in _collection_photos(collection, root):
+            source = Path(photo.texture[len(FILE_TEXTURE):])
+            target = out / collection.name / source.relative_to(root)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, target)
+            count += 1
+    return count
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description="list the installed photographs and their split")
+    parser.add_argument("--copy-to", type=Path, help=f"copy the chosen files here (then set {PHOTOS_ENV} to it)")
+    args = parser.parse_args()
+    if args.copy_to:
+        print(f"{copy_photos(args.copy_to)} photographs copied to {args.copy_to}; use {PHOTOS_ENV}={args.copy_to}")
+        return
     photos = find_photos()
     for photo in photos:
         print(f"{photo.split:5s}  {photo.collection:14s}  {photo.licence:32s}  {photo.texture}")

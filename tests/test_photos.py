@@ -48,6 +48,15 @@ def test_found_photographs_split_by_name_for_good(installed, tmp_path):
     assert not set(dataset.HELD_OUT_TEXTURES) & set(train)
 
 
+def test_photographs_read_from_a_copied_folder(installed, tmp_path, monkeypatch):
+    # The layout copy_photos writes: <folder>/<collection>/..., found through RIG_PHOTOS.
+    monkeypatch.setenv(photos.PHOTOS_ENV, str(tmp_path))
+    (tmp_path / "mate").rename(tmp_path / "mate-nature")
+    found = {p.key: p for p in photos.find_photos()}
+    assert found["mate-nature/Dune"].texture == "file:" + str(tmp_path / "mate-nature" / "Dune.jpg")
+    assert found["plasma/Path"].texture.endswith("2560x1600.jpg")
+
+
 def test_no_photographs_is_one_clear_error(monkeypatch, capsys):
     with pytest.raises(DataError, match="no photographs for the train split are installed"):
         photos.photo_split("train", [])
