@@ -50,9 +50,9 @@ def plot_sync(result, path: str | os.PathLike) -> None:
     ax.axhline(0, color="k", lw=0.5)
     steps = ", ".join(f"{v} {k}" for k, v in result.steps.items()) if result.steps else \
         f"{len(result.unpaired_frames)} unpaired frames"
-    ax.set(xlabel=xlabel, ylabel="residual (us)",
-           title=f"time sync ({result.method}): drift {result.drift_ppm:.2f} ppm, RMS {result.residual_rms_us:.2f} us, "
-                 f"{result.pairs} pairs ({steps})")
+    ax.set(xlabel=xlabel, ylabel="residual (us)")
+    ax.set_title(f"time sync ({result.method}): drift {result.drift_ppm:.2f} ppm, RMS {result.residual_rms_us:.2f} us\n"
+                 f"{result.pairs} pairs ({steps})", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
