@@ -216,7 +216,7 @@ class Bag:
                 raise _file_error(file, error, f" after {index} messages on {topic}") from None
 
 
-_MAGICS = (b"\x89MCAP0\r\n", b"SQLite format 3\x00")
+_MAGICS = (messages.MCAP_MAGIC, b"SQLite format 3\x00")
 
 
 def _file_error(file: Path, error: Exception, where: str = "") -> BagError:

@@ -19,10 +19,12 @@ from __future__ import annotations
 import struct
 
 import numpy as np
+from mcap.writer import MCAP0_MAGIC
 
 from drivers.interface import EventPacket, ReadoutDirection, RSFrame
 
 __all__ = [
+    "MCAP_MAGIC",
     "EVENTS_TOPIC",
     "GS_IMAGE_TOPIC",
     "IMAGE_TOPIC",
@@ -39,6 +41,9 @@ __all__ = [
     "packet_message",
     "readout_message",
 ]
+
+# The 8 bytes an MCAP file starts and ends with (the mcap library's own constant).
+MCAP_MAGIC = MCAP0_MAGIC
 
 IMAGE_TOPIC = "/rs/image"
 READOUT_TOPIC = "/rs/readout"

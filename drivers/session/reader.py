@@ -25,7 +25,7 @@ from drivers.session.recover import survey_session
 
 __all__ = ["SessionReader"]
 
-_MAGIC = b"\x89MCAP0\r\n"
+_MAGIC = messages.MCAP_MAGIC
 
 
 class SessionReader:

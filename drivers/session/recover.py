@@ -57,7 +57,7 @@ from drivers.session import messages
 
 __all__ = ["Damage", "RecoveryReport", "recover_session", "survey_session"]
 
-MAGIC = b"\x89MCAP0\r\n"
+MAGIC = messages.MCAP_MAGIC
 _FOOTER_BYTES = 1 + 8 + 8 + 8 + 4
 _READERS = {Opcode.ATTACHMENT: Attachment, Opcode.ATTACHMENT_INDEX: AttachmentIndex, Opcode.CHANNEL: Channel,
             Opcode.CHUNK: Chunk, Opcode.CHUNK_INDEX: ChunkIndex, Opcode.DATA_END: DataEnd, Opcode.FOOTER: Footer,

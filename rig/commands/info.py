@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from drivers.session import messages
+
 _EVENT_SUFFIXES = {".raw", ".dat"}
 
 
@@ -40,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _is_mcap(path: Path) -> bool:
     with open(path, "rb") as f:
-        return f.read(8) == b"\x89MCAP0\r\n"
+        return f.read(8) == messages.MCAP_MAGIC
 
 
 def format_events(s: dict) -> str:
