@@ -191,13 +191,7 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
             packets: 520 MB), to ride out a busy host while cheaper compression catches up.
     """
     stop = stop or threading.Event()
-    streams: list[_Stream] = []
-    if frames is not None:
-        streams.append(_Stream("frames", frames.frames(), live=_is_live(frames), capacity=frame_queue))
-    if events is not None:
-        streams.append(_Stream("events", events.packets(), live=_is_live(events), capacity=packet_queue))
-    if truth is not None:
-        streams.append(_Stream("truth", truth, live=False, capacity=8))
+    streams = _streams(frames, events, truth, frame_queue, packet_queue)
     by_name = {s.name: s for s in streams}
     threads = [threading.Thread(target=s.produce, args=(stop,), name=f"rig-{s.name}", daemon=True) for s in streams]
     live = [s for s in streams if s.live]
@@ -258,15 +252,35 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
             for held in merge.drain() if merge is not None else ():
                 _write(writer, *held)
             _drain(writer, streams)
-        end = time.monotonic()
-        for s in streams:
-            # A stream still running but silent at the end is a gap; one that ended is not.
-            if end - s.last_item > STALL_S and s.name != "truth" and not s.done.is_set():
-                s.stats.gaps.append({"seconds": end - s.last_item, "after_item": s.stats.items, "until_end": True})
+        _note_silent_ends(streams, time.monotonic())
     result = RecordingResult(frames=by_name["frames"].stats if "frames" in by_name else StreamStats(),
                              events=by_name["events"].stats if "events" in by_name else StreamStats(),
                              truth_images=truth_count, wall_s=time.monotonic() - start, stopped_by=stopped_by,
                              error=error, markers=marks)
+    _finish_file(writer, result, degrader)
+    return result
+
+
+def _streams(frames, events, truth, frame_queue: int, packet_queue: int) -> list[_Stream]:
+    streams = []
+    if frames is not None:
+        streams.append(_Stream("frames", frames.frames(), live=_is_live(frames), capacity=frame_queue))
+    if events is not None:
+        streams.append(_Stream("events", events.packets(), live=_is_live(events), capacity=packet_queue))
+    if truth is not None:
+        streams.append(_Stream("truth", truth, live=False, capacity=8))
+    return streams
+
+
+def _note_silent_ends(streams: list[_Stream], end: float) -> None:
+    for s in streams:
+        # A stream still running but silent at the end is a gap; one that ended is not.
+        if end - s.last_item > STALL_S and s.name != "truth" and not s.done.is_set():
+            s.stats.gaps.append({"seconds": end - s.last_item, "after_item": s.stats.items, "until_end": True})
+
+
+def _finish_file(writer: SessionWriter, result: RecordingResult, degrader: _Degrader) -> None:
+    """Summary, the `recording` record and the footer; a disk error here is reported, not raised."""
     try:
         writer.flush()  # the last chunk counts in the compression report
         result.compression = degrader.report(time.monotonic())
@@ -275,7 +289,6 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
     except OSError as err:
         result.error = result.error or f"cannot finish {writer.path}: {err.strerror or err}"
         result.stopped_by = "disk"
-    return result
 
 
 class _TimeOrderedMerge:
