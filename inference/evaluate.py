@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from skimage.metrics import structural_similarity
 
-from inference.dataset import PHOTO_SPLITS, PHOTO_TARGET_ROWS, SPLITS, motion_of, random_config, write_split
+from inference.dataset import PHOTO_TARGET_ROWS, motion_of, split_configs, write_split
 from inference.errors import DataError
 from inference.physics import physics_unroll
 from inference.representations import RSTiming
@@ -115,9 +115,10 @@ def format_subset_table(name: str, table: dict) -> str:
 
 
 def split_motions(split: str, count: int, *, photos: bool = False) -> list[list[str]]:
-    """Each held-out sample's motion subset, from its seed (the scene is drawn before the texture)."""
-    lo = (PHOTO_SPLITS if photos else SPLITS)[split][0]
-    return [[motion_of(random_config(lo + i))] for i in range(count)]
+    """Each held-out sample's motion subset, from the split's own config maker and its seeds (a noisy
+    split draws its noise before the scene, so a clean config of the same seed has another scene)."""
+    lo, _, make, _ = split_configs(split, "photos" if photos else "builtin")
+    return [[motion_of(make(lo + i))] for i in range(count)]
 
 
 def timing_frame(width: int, height: int, *, readout_us: float = 14_400.0, exposure_us: float = 2000.0,
