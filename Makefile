@@ -35,7 +35,7 @@ evaluate: $(STAMP)
 # Natural photographs for training and the photograph held-out sets (inference.photos): Debian's wallpaper
 # packages, installed as root (CI can; nothing is fetched at run time).
 photos:
-	DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends mate-backgrounds plasma-workspace-wallpapers
+	apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends mate-backgrounds plasma-workspace-wallpapers
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

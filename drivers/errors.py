@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 __all__ = [
+    "first_line",
     "DecodeError",
     "DeviceError",
     "RigError",
@@ -43,3 +44,9 @@ class DeviceError(RigError):
 
 class TruncatedDataWarning(UserWarning):
     """A file ended mid-record: every complete event was kept, the tail bytes were not."""
+
+
+def first_line(error: BaseException) -> str:
+    """An SDK exception as one line (its first), or its type name when it says nothing."""
+    text = str(error).strip() or type(error).__name__
+    return text.splitlines()[0]

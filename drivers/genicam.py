@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.errors import DeviceError
+from drivers.errors import DeviceError, first_line
 from drivers.interface import Backend, DeviceInfo, ReadoutDirection, RSFrame
 
 __all__ = ["CameraSettings", "GenTLFrameSource", "GenTLOptions", "NodeMap", "SetupReport", "check_settings",
@@ -91,7 +91,7 @@ class NodeMap:
         try:
             node.value = value
         except Exception as error:  # noqa: BLE001 - SDKs raise their own types; name the node instead
-            raise DeviceError(f"{self.who}: cannot set {name} = {value!r}: {_first_line(error)}") from None
+            raise DeviceError(f"{self.who}: cannot set {name} = {value!r}: {first_line(error)}") from None
 
 
 class HarvesterNodeMap(NodeMap):
@@ -334,7 +334,7 @@ def _harvester(producers: list[str]):  # noqa: ANN202 - harvesters.core.Harveste
         h.update()
     except Exception as error:  # noqa: BLE001 - a broken producer is the user's file, named here
         h.reset()
-        raise DeviceError(f"GenTL producer {', '.join(producers)} could not be loaded: {_first_line(error)}") from None
+        raise DeviceError(f"GenTL producer {', '.join(producers)} could not be loaded: {first_line(error)}") from None
     return h
 
 
@@ -385,8 +385,13 @@ class GenTLFrameSource(Backend):
             h.reset()
             raise DeviceError(f"no GenICam camera{' with serial ' + serial if serial else ''} "
                               f"through {', '.join(self.producers)}")
-        self._h, self._ia = h, h.create(index)
         d = infos[index]
+        try:
+            self._h, self._ia = h, h.create(index)
+        except Exception as error:  # noqa: BLE001 - harvesters/GenTL raise their own types (busy, access denied)
+            h.reset()
+            raise DeviceError(f"GenICam camera {d.model}: cannot open it: {first_line(error)} "
+                              "(is another program using it?)") from None
         nodes = HarvesterNodeMap(self._ia.remote_device.node_map, who=f"GenICam camera {d.model}")
         o = self.options
         try:
@@ -439,7 +444,3 @@ def open_genicam_source(arg: str | None, role: str, options: GenTLOptions, conte
     """The registry's `genicam[:CTI]` backend (`drivers.backends`)."""
     return GenTLFrameSource(arg, options)
 
-
-def _first_line(error: BaseException) -> str:
-    text = str(error).strip() or type(error).__name__
-    return text.splitlines()[0]

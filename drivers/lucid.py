@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.errors import DeviceError
+from drivers.errors import DeviceError, first_line
 from drivers.genicam import (
     PIXEL_FORMATS,
     CameraSettings,
@@ -112,13 +112,20 @@ class LucidFrameSource(Backend):
 
     def open(self) -> None:
         system = self._arena.system.system
-        infos = list(system.device_infos)
+        try:
+            infos = list(system.device_infos)
+        except Exception as error:  # noqa: BLE001 - arena_api raises its own types
+            raise DeviceError(f"LUCID cameras: Arena could not list devices: {first_line(error)}") from None
         if self.serial:  # a serial number or a model name
             infos = [i for i in infos if str(self.serial) in (str(i.get("serial")), str(i.get("model")))]
         if not infos:
             raise DeviceError(f"no LUCID camera{' with serial ' + self.serial if self.serial else ''} found: "
                               "check the GigE link, the camera's IP configuration and that ArenaView sees it")
-        self._device = system.create_device(infos[0])[0]
+        try:
+            self._device = system.create_device(infos[0])[0]
+        except Exception as error:  # noqa: BLE001 - arena_api raises its own types (busy, access denied)
+            raise DeviceError(f"LUCID {infos[0].get('model', 'camera')}: cannot open it: {first_line(error)} "
+                              "(is ArenaView or another program using it?)") from None
         o = self.options
         nodes = ArenaNodeMap(self._device.nodemap, who=f"LUCID {infos[0].get('model', 'camera')}")
         try:

@@ -27,7 +27,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
-from drivers.errors import DeviceError
+from drivers.errors import DeviceError, first_line
 from drivers.interface import Backend, DeviceInfo, EventEncoding, EventPacket
 from drivers.prophesee_usb import find_prophesee_boards
 
@@ -184,7 +184,7 @@ class PropheseeEventSource(Backend):
         try:
             device = self._hal.DeviceDiscovery.open(self.serial or "")
         except RuntimeError as error:  # the HAL raises when a camera is there but cannot be opened (busy)
-            raise DeviceError(f"Prophesee camera could not be opened: {_first_line(error)}") from None
+            raise DeviceError(f"Prophesee camera could not be opened: {first_line(error)}") from None
         if device is None:
             boards = _usb_summary()
             raise DeviceError(f"no Prophesee camera{' with serial ' + self.serial if self.serial else ''} could "
@@ -257,7 +257,7 @@ def _set_biases(device, biases: dict[str, int]) -> dict[str, int]:
         try:
             ok = ll.set(name, int(value))
         except RuntimeError as error:  # unknown, read-only or out-of-range bias (HalException)
-            raise DeviceError(f"Prophesee bias {name} = {value} refused ({lo}..{hi}): {_first_line(error)}") from None
+            raise DeviceError(f"Prophesee bias {name} = {value} refused ({lo}..{hi}): {first_line(error)}") from None
         if ok is False:
             raise DeviceError(f"Prophesee bias {name} = {value} refused ({lo}..{hi})")
         applied[name] = int(ll.get(name))
@@ -276,7 +276,7 @@ def _set_erc(device, rate: int) -> int:
         erc.enable(True)
         erc.set_cd_event_rate(rate)
     except RuntimeError as error:
-        raise DeviceError(f"Prophesee erc_rate = {rate} refused ({lo}..{hi}): {_first_line(error)}") from None
+        raise DeviceError(f"Prophesee erc_rate = {rate} refused ({lo}..{hi}): {first_line(error)}") from None
     return int(erc.get_cd_event_rate())
 
 
@@ -310,10 +310,6 @@ def _usb_summary() -> str:
         return ""
     return "; ".join(f"{b.describe()} ({', '.join(b.problems[:-1]) or 'ok'})" for b in boards)
 
-
-def _first_line(error: BaseException) -> str:
-    text = str(error).strip() or type(error).__name__
-    return text.splitlines()[0]
 
 
 def open_prophesee_source(arg: str | None, role: str, options: PropheseeOptions, context) -> PropheseeEventSource:

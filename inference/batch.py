@@ -68,7 +68,7 @@ class InProcessRunner:
         for k, shard in enumerate(shards):
             try:
                 yield k, correct_shard(self.unroller, shard, tile)
-            except RigError as error:  # bad input in this shard: reported, the others go on
+            except Exception as error:  # noqa: BLE001 - as on Ray: this shard is reported, the others go on
                 yield k, error
 
     def close(self) -> None:
@@ -139,7 +139,9 @@ class _OrderedWriter:
 
 def _one_line(error: BaseException) -> str:
     text = str(error).strip().splitlines()
-    return f"{type(error).__name__}: {text[-1] if text else ''}" if not isinstance(error, RigError) else text[0]
+    if isinstance(error, RigError) and text:
+        return text[0]
+    return f"{type(error).__name__}: {text[-1] if text else ''}"
 
 
 # --- markers of finished shards ------------------------------------------------------------------
@@ -179,8 +181,9 @@ def _complete_marker(job: Job, shard: CorrectionPlan, settings: RunSettings, mod
         marker = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    if marker.get("fingerprint") != _fingerprint(shard, settings, model):
-        return None
+    if (not isinstance(marker, dict) or not isinstance(marker.get("gs_frames"), dict)
+            or marker.get("fingerprint") != _fingerprint(shard, settings, model)):
+        return None  # not a marker we wrote for this plan: the shard is corrected again
     frames_dir = job.out_dir / "frames"
     pngs = all(gs_png_path(frames_dir, int(i), k).is_file() for i, n in marker["gs_frames"].items() for k in range(n))
     return marker if pngs else None

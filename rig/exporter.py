@@ -56,8 +56,11 @@ def export_rosbag(session: str | os.PathLike, out_dir: str | os.PathLike) -> dic
         pass
     # Built in a hidden directory beside the target (rosbags names the storage file after the bag
     # directory, so the bag itself has the final name) and moved at the end: a failure leaves nothing.
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    except OSError as error:
+        raise ExportError(f"{out_dir}: cannot create: {error.strerror or error}") from None
     partial = staging / out_dir.name
     writer = Writer(partial, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
     writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
@@ -86,10 +89,10 @@ def export_rosbag(session: str | os.PathLike, out_dir: str | os.PathLike) -> dic
                 writer.write(conn, last[channel.id], message.data)
                 counts[channel.topic] = counts.get(channel.topic, 0) + 1
         writer.close()
-    except Exception as error:
+    except BaseException as error:  # Ctrl-C too: the staging directory never outlives the export
         writer.abort() if writer.storage is not None else None
         shutil.rmtree(staging, ignore_errors=True)
-        if isinstance(error, RigError):
+        if isinstance(error, RigError) or not isinstance(error, Exception):
             raise
         if isinstance(error, OSError):
             raise ExportError(f"{out_dir}: cannot write: {error.strerror or error}") from None

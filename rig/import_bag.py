@@ -123,6 +123,8 @@ def _compressed_image(msg) -> tuple[np.ndarray, str]:
         raise ValueError(f"compressed image ({fmt!r}) does not decode")
     original = fmt.split(";")[0].strip()
     if image.ndim == 3:
+        if image.dtype != np.uint8:
+            raise ValueError(f"compressed colour image ({fmt!r}) is {image.dtype}: only 8-bit colour is imported")
         image = cv2.cvtColor(image[..., :3], cv2.COLOR_BGR2RGB)
         return image, "rgb8"
     if original.startswith("bayer_") and (original.endswith("16") == (image.dtype == np.uint16)):

@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from drivers.errors import DecodeError, RigError, SessionError
+from drivers.errors import RigError, SessionError
 from drivers.event_files import iter_events, read_raw_header
 from drivers.interface import EventPacket, RSFrame
 from drivers.session import messages
@@ -254,12 +254,10 @@ def _write(out: Path, frames: Iterator[RSFrame] | None, packets: Iterator[EventP
         writer.add_metadata("recording", {"imported": counts})
         writer.finish()
         partial.replace(out)
-    except (RigError, DecodeError):
+    except BaseException as error:  # Ctrl-C and bugs too: a failed import leaves no OUT.partial behind
         writer.finish()
         partial.unlink(missing_ok=True)
+        if isinstance(error, OSError):
+            raise SessionError(f"{out}: cannot write: {error.strerror or error}") from None
         raise
-    except OSError as error:
-        writer.finish()
-        partial.unlink(missing_ok=True)
-        raise SessionError(f"{out}: cannot write: {error.strerror or error}") from None
     return counts

@@ -141,6 +141,18 @@ def test_lucid_absent_camera_and_missing_sdk():
         LucidFrameSource()
 
 
+def test_lucid_busy_camera_is_one_line_not_the_sdks_exception():
+    arena = fake_arena(FakeArenaDevice())
+
+    def busy(info):  # what Arena raises for a camera another program holds
+        raise RuntimeError("GenICam::AccessException: device is opened by another application\n  at line 42")
+
+    arena.system.system.create_device = busy
+    with pytest.raises(DeviceError, match=r"^LUCID TRI054S-CC: cannot open it: GenICam::AccessException.*another") as e:
+        LucidFrameSource(arena=arena).open()
+    assert "\n" not in str(e.value)
+
+
 # --- Prophesee Metavision HAL ------------------------------------------------------------------------------
 def _stream_all(source: PropheseeEventSource, hal: FakeHal) -> list:
     """Read a live stream until the fake has sent its payload, then close (as a recording's end does)."""

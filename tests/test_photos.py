@@ -43,7 +43,7 @@ def test_found_photographs_split_by_name_for_good(installed, tmp_path):
     again = {p.key: p.split for p in photos.find_photos(roots=moved)}
     assert again["mate-nature/Aqua"] == {p.key: p.split for p in found}["mate-nature/Aqua"]
     train, held = photos.photo_split("train", found), photos.photo_split("eval", found)
-    assert not set(train) & set(held)
+    assert train and not set(train) & set(held)
     assert {"astronaut", "chelsea", "coffee", "grass"} <= set(held)  # the simulated held-out sets' textures
     assert not set(dataset.HELD_OUT_TEXTURES) & set(train)
 

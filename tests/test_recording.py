@@ -59,20 +59,35 @@ def test_hot_messages_serialize_byte_for_byte_as_mcap_ros2_does():
 
 
 def test_compression_is_set_per_writer_not_for_the_process(tmp_path, rig_data):
-    import mcap.writer
-    import zstandard
+    import io
 
-    assert mcap.writer.zstandard is zstandard  # importing the session writer replaces nothing in mcap
+    from mcap.writer import Writer
+
     frames, _ = rig_data
+
+    def plain_mcap() -> bytes:  # another program's writer in the same process, mcap's own defaults
+        out = io.BytesIO()
+        w = Writer(out, chunk_size=1 << 16)
+        w.start()
+        channel = w.register_channel("/raw", "application/octet-stream", 0)
+        for k, frame in enumerate(frames):
+            w.add_message(channel, k, frame.image.tobytes(), k)
+        w.finish()
+        return out.getvalue()
+
+    before = plain_mcap()
     sizes = {}
     for level in (1, 19):
         path = tmp_path / f"level{level}.mcap"
         writer = SessionWriter(path, zstd_level=level, chunk_bytes=1 << 16)
         for frame in frames:
             writer.write_frame(frame)
+        if level == 19:
+            assert plain_mcap() == before  # an open session writer changes nothing for other writers
         writer.finish()
         sizes[level] = path.stat().st_size
     assert sizes[19] < sizes[1]
+    assert plain_mcap() == before
 
 
 @pytest.mark.parametrize("output", ["direct", "buffered"])
@@ -273,10 +288,11 @@ def test_disk_error_is_raised_to_the_writer_in_one_line(tmp_path, rig_data, monk
     monkeypatch.setattr(session_writer, "_open_output", FullDisk)
     frames, packets = rig_data
     writer = SessionWriter(tmp_path / "full.mcap", chunk_bytes=1 << 14)
-    with pytest.raises(OSError, match="No space left on device"):
+    with pytest.raises(OSError, match="No space left on device") as raised:
         for frame in frames * 20:
             writer.write_frame(frame)
         writer.finish()
+    assert "\n" not in str(raised.value)  # the recorder prints it as its one-line `cannot write` error
     with pytest.raises(OSError):
         writer.finish()
 
