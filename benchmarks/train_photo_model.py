@@ -58,8 +58,8 @@ class Budget:
 
 
 BUDGETS = {
-    # 2 contended cores: ~25 min of data, 70 of training, ~15 of evaluation (the full held-out sets).
-    "cpu": Budget(photo_samples=1200, builtin_samples=300, train_minutes={"small": 70.0, "large": 0.0},
+    # 2 contended cores: ~25 min of data, 60 of training, ~15 of evaluation (the full held-out sets).
+    "cpu": Budget(photo_samples=1200, builtin_samples=300, train_minutes={"small": 60.0, "large": 0.0},
                   batch=8, crop=64, eval_samples=None),
     # 16 cores and one GPU, inside 15 device minutes with the start: ~3 min of data, 5.5 of training,
     # ~2 of export and evaluation (the first 15 samples of each set; make evaluate afterwards for the card).
@@ -197,6 +197,9 @@ def main() -> None:
     parser.add_argument("--device", default=None, help="cpu or cuda (default: cuda when there is one)")
     parser.add_argument("--checkpoint-every", type=int, default=100)
     parser.add_argument("--skip-eval", action="store_true")
+    parser.add_argument("--init", action="append", default=[], metavar="SIZE=PATH",
+                        help="fine-tune SIZE from PATH (a checkpoint.pt or an exported model with its card), "
+                             "e.g. small=inference/models/evunroll-small.pt")
     args = parser.parse_args()
 
     import torch
@@ -206,6 +209,7 @@ def main() -> None:
     from inference.train import TrainConfig, load_samples, train
 
     budget = BUDGETS[args.budget]
+    inits = dict(item.split("=", 1) for item in args.init)
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     sizes = args.sizes.split(",") if args.sizes else [s for s, m in budget.train_minutes.items() if m > 0]
     log_path = args.out / "log.txt"
@@ -237,7 +241,8 @@ def main() -> None:
         config = TrainConfig(steps_per_stage=steps, batch=budget.batch, crop=budget.crop, width=width, depth=depth,
                              device=device, checkpoint_every=args.checkpoint_every)
         start = time.perf_counter()
-        checkpoint = train(args.out / "data", run, config, log=log)
+        init = Path(inits[size]) if size in inits else None
+        checkpoint = train(args.out / "data", run, config, log=log, init=init)
         log(f"train {size}: {time.perf_counter() - start:.0f} s")
         model = export_checkpoint(checkpoint, args.out / "models" / f"evunroll-photo-{size}.pt", pt2=True)
         shutil.copy(run / "loss.png", model.with_suffix(".loss.png"))

@@ -140,13 +140,8 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
         model.load_state_dict(saved["model"])
         state = saved["state"]
     elif init is not None:
-        start = torch.load(init, map_location="cpu", weights_only=True)
-        model.load_state_dict(start["model"])
-        earlier = start["state"]
-        # What the starting weights cost, for the model card (earlier fine-tunes included).
-        state["init"] = {"from": str(init), "steps": len(earlier["history"]) + earlier.get("init", {}).get("steps", 0),
-                         "samples": earlier.get("samples"),
-                         "seconds": earlier.get("seconds", 0.0) + earlier.get("init", {}).get("seconds", 0.0)}
+        weights, state["init"] = _starting_weights(init)
+        model.load_state_dict(weights)
     samples = load_samples(data)
     state["samples"] = len(samples)
     started = time.perf_counter() - state.get("seconds", 0.0)  # wall time accumulates across resumes
@@ -182,6 +177,37 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
         _save(checkpoint, model, optimiser, state, config)
     _plot(state["history"], out / "loss.png")
     return checkpoint
+
+
+def _starting_weights(init: Path) -> tuple[dict, dict]:
+    """Weights to fine-tune from, and what they cost (earlier fine-tunes included) for the model card.
+
+    `init` is a training run's checkpoint.pt, or an exported TorchScript model (the bundled one, say),
+    whose card.json beside it tells what its training cost.
+    """
+    try:
+        start = torch.load(init, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001 - not a checkpoint: try it as an exported model
+        start = None
+    if isinstance(start, dict) and "model" in start:
+        earlier = start["state"]
+        steps, seconds = len(earlier["history"]), earlier.get("seconds", 0.0)
+        before = earlier.get("init") or {}
+    else:
+        from inference.export import network_from_torchscript
+
+        try:
+            weights = network_from_torchscript(init).state_dict()
+        except Exception as error:  # noqa: BLE001 - torch's message for a file that is neither
+            raise ValueError(f"{init}: neither a training checkpoint nor a TorchScript model ({error})") from None
+        card_path = init.with_suffix(".card.json")
+        training = json.loads(card_path.read_text()).get("training", {}) if card_path.is_file() else {}
+        steps, seconds = training.get("steps", 0), training.get("wall_s") or 0.0
+        before = training.get("init") or {}
+        start, earlier = {"model": weights}, {"samples": training.get("samples")}
+    info = {"from": str(init), "steps": steps + before.get("steps", 0), "samples": earlier.get("samples"),
+            "seconds": seconds + before.get("seconds", 0.0)}
+    return start["model"], info
 
 
 def _save(path: Path, model, optimiser, state: dict, config: TrainConfig) -> None:
