@@ -155,13 +155,15 @@ def photo_split(split: str, photos: list[Photo] | None = None) -> tuple[str, ...
     """The textures of `split` ("train" or "eval") among the installed photographs.
 
     Raises:
-        DataError: no installed photograph falls in the split (only scikit-image's are there, say).
+        DataError: no installed photograph collection beyond scikit-image's has images in the split.
+            scikit-image's alone are not a photograph set: their eval side is the simulated held-out
+            sets' four textures, so a "photograph" score would repeat those sets.
     """
     if split not in ("train", "eval"):
         raise ValueError(f"photo_split: split must be train or eval, not {split!r}")
     photos = find_photos() if photos is None else photos
     chosen = tuple(p.texture for p in photos if p.split == split)
-    if not chosen:
+    if not any(p.collection != "scikit-image" for p in photos if p.split == split):
         raise DataError(f"no photographs for the {split} split are installed: install mate-backgrounds and "
                         "plasma-workspace-wallpapers (make photos), or use --textures builtin")
     return chosen

@@ -60,6 +60,12 @@ def test_photographs_read_from_a_copied_folder(installed, tmp_path, monkeypatch)
 def test_no_photographs_is_one_clear_error(monkeypatch, capsys):
     with pytest.raises(DataError, match="no photographs for the train split are installed"):
         photos.photo_split("train", [])
+    # scikit-image's alone are no photograph set: their eval side is the simulated held-out textures.
+    only_skimage = [p for p in photos.find_photos(roots={}) if p.collection == "scikit-image"]
+    assert {p.texture for p in only_skimage if p.split == "eval"} == set(dataset.HELD_OUT_TEXTURES)
+    for side in ("train", "eval"):
+        with pytest.raises(DataError, match=f"no photographs for the {side} split are installed"):
+            photos.photo_split(side, only_skimage)
     monkeypatch.setattr(photos, "find_photos", lambda **_: [])
     monkeypatch.setattr("sys.argv", ["inference.dataset", "--split", "train", "--samples", "1", "--out", "x",
                                      "--textures", "photos"])

@@ -84,11 +84,14 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
     elif name == "objects":
         layers = [plane(velocity=(0.15 * speed, 0.05 * speed))]
         for k in range(3):
-            # Objects cut from the background's photograph file (other crops), so a photograph set stays
-            # disjoint from the built-in textures; otherwise from the scikit-image photographs.
-            own = texture.startswith(FILE_TEXTURE)
-            sprite_tex = load_texture(texture if own else TEXTURES[(k * 5 + seed) % 15], size=(256, 256),
-                                      color=color, seed=seed * 3 + k + 1 if own else 0)
+            # Objects cut from other crops of the background's own texture, so a scene never shows a
+            # texture outside its split (training scenes would otherwise show the held-out ones).
+            if texture.startswith(FILE_TEXTURE):
+                sprite_tex = load_texture(texture, size=(256, 256), color=color, seed=seed * 3 + k + 1)
+            else:
+                source = load_texture(texture, size=(512, 512), color=color, seed=seed * 3 + k + 1)
+                y, x = np.random.default_rng([seed, k]).integers(0, 257, size=2)
+                sprite_tex = source[y:y + 256, x:x + 256]
             radius = int(rng.uniform(0.12, 0.22) * h)
             tex, alpha = _disc_sprite(sprite_tex, radius)
             start = (rng.uniform(0.2, 0.8) * w, rng.uniform(0.25, 0.75) * h)
