@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import glob
 import os
+import threading
 import time
 import warnings
 from collections.abc import Iterator
@@ -25,8 +26,9 @@ import numpy as np
 from drivers.errors import DeviceError, first_line
 from drivers.interface import Backend, DeviceInfo, ReadoutDirection, RSFrame
 
-__all__ = ["CameraSettings", "GenTLFrameSource", "GenTLOptions", "NodeMap", "SetupReport", "check_settings",
-           "configure_camera", "find_gentl_producers", "gentl_devices", "open_genicam_source"]
+__all__ = ["CameraSettings", "GenTLFrameSource", "GenTLOptions", "LineEdgeLog", "NodeMap", "SetupReport",
+           "check_settings", "configure_camera", "enable_line_edge_events", "find_gentl_producers", "gentl_devices",
+           "line_edge_ns", "open_genicam_source"]
 
 PIXEL_FORMATS = {"Mono8": ("mono8", 8), "Mono12": ("mono16", 12), "Mono16": ("mono16", 16),
                  "BayerRG8": ("bayer_rggb8", 8), "BayerRG12": ("bayer_rggb16", 12),
@@ -276,6 +278,73 @@ def enable_ptp(nodes: NodeMap, timeout_s: float, lacking) -> str | None:
         warnings.warn(f"{nodes.who}: PTP not locked after {timeout_s:g} s ({status_node} {status}): early "
                       "timestamps may jump when it locks; check the PTP grandmaster", stacklevel=2)
     return status
+
+
+# --- sync-box pulses on an input line: SFNC line-edge events --------------------------------------------
+# The sync box pulses the RS camera's input line as well as the event camera's Trigger In. SFNC
+# cameras (LUCID's among them) can send an event per rising edge on a line, carrying the edge's
+# time on the camera's own clock (the clock of the frames' timestamps): with both cameras
+# stamping the same edge, each pulse is an (event clock, RS clock) pair, good to microseconds.
+def enable_line_edge_events(nodes: NodeMap, line: str) -> str:
+    """Have the camera send an event, with its timestamp, for every rising edge on input `line`.
+
+    Returns the name of the node that holds the last edge's timestamp (`Event<line>RisingEdgeTimestamp`).
+
+    Raises:
+        DeviceError: the line is not an input, or the camera offers no such event (naming what it offers).
+    """
+    entry = f"{line}RisingEdge"
+    for name in ("EventSelector", "EventNotification"):
+        if not nodes.has(name):
+            raise DeviceError(f"{nodes.who}: has no {name} node: it cannot time-stamp the sync box's pulses "
+                              f"on {line} (leave sync_line unset)")
+    offered = nodes.entries("EventSelector")
+    if offered and entry not in offered:
+        raise DeviceError(f"{nodes.who}: no {entry} event (EventSelector offers {', '.join(offered)}): it cannot "
+                          f"time-stamp the sync box's pulses on {line}; wire the box to a line that has one")
+    if nodes.has("LineSelector"):
+        nodes.set("LineSelector", line)
+        if nodes.get("LineMode") not in (None, "Input"):
+            if not nodes.writable("LineMode"):
+                raise DeviceError(f"{nodes.who}: {line} is an output (LineMode {nodes.get('LineMode')}): the "
+                                  "sync box needs an input line")
+            nodes.set("LineMode", "Input")
+    nodes.set("EventSelector", entry)
+    nodes.set("EventNotification", "On")
+    stamp = f"Event{entry}Timestamp"
+    if not nodes.has(stamp):
+        raise DeviceError(f"{nodes.who}: has no {stamp} node: the {entry} event carries no time")
+    return stamp
+
+
+def line_edge_ns(nodes: NodeMap, stamp_node: str) -> int | None:
+    """The last line edge's time in ns (timestamp ticks at TimestampTickFrequency; LUCID counts ns)."""
+    ticks = nodes.get(stamp_node)
+    if ticks is None:
+        return None
+    frequency = nodes.get("TimestampTickFrequency") or nodes.get("GevTimestampTickFrequency") or 1_000_000_000
+    return int(ticks) if int(frequency) == 1_000_000_000 else round(int(ticks) * 1e9 / float(frequency))
+
+
+class LineEdgeLog:
+    """RS-clock times (ns) of the sync-box edges a camera reported, in arrival order; shared across threads
+    (the frame loop adds them, the recorder's marker reads them)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._stamps: list[int] = []
+
+    def add(self, ns: int) -> None:
+        with self._lock:
+            self._stamps.append(int(ns))
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self._stamps)
+
+    def since(self, n: int) -> list[int]:
+        with self._lock:
+            return list(self._stamps[n:])
 
 
 def line_time_from_nodes(nodes: NodeMap, rows: int) -> tuple[float | None, str]:

@@ -6,6 +6,12 @@ Supported: arena_api 2.0.x (buffers expose `pdata`, no `pbytes`) and earlier rel
 `pbytes`. The set-up is `drivers.genicam.configure_camera`, strict: the frame rate before the
 exposure, values read back, ExposureActive on a line whose LineMode can output, PTP awaited.
 
+Sync box: with `sync_line` (the input the box's pulse reaches; Line0 is a Triton's opto-isolated
+input) the camera sends a `<line>RisingEdge` event per pulse over the GigE Vision message channel
+with the edge's time on its own clock (SFNC event control; Arena's events engine:
+`initialize_events`, `wait_on_event`, the event's data nodes updated in the node map). The frame
+loop drains them after each frame into `sync_edges`, which the recorder stores with the markers.
+
 Line time: LUCID exposes no line-time node, so it comes from the node map when a camera offers one
 (`SensorLineTime`, or `SensorReadoutTime` / rows), else from the rig config or the calibration;
 `info.extra["line_time_source"]` says which, and `rig calibrate line-time` measures it.
@@ -23,9 +29,12 @@ from drivers.errors import DeviceError, first_line
 from drivers.genicam import (
     PIXEL_FORMATS,
     CameraSettings,
+    LineEdgeLog,
     NodeMap,
     check_settings,
     configure_camera,
+    enable_line_edge_events,
+    line_edge_ns,
     line_time_and_source,
     rs_frame,
 )
@@ -49,9 +58,12 @@ class LucidOptions(CameraSettings):
     exposure_active_line: str = "Line1"
     ptp: bool = True
     line_time_us: float | None = None
+    sync_line: str | None = None  # the input the sync box pulses (e.g. "Line0"); None: no pulse stamps
 
     def __post_init__(self) -> None:
         check_settings(self, "line_time_us")
+        if self.sync_line is not None and self.sync_line == self.exposure_active_line:
+            raise ValueError(f"sync_line {self.sync_line} is the exposure_active_line output; use an input line")
         if self.pixel_format not in PIXEL_FORMATS:
             raise ValueError(f"pixel_format {self.pixel_format!r} is not one of {', '.join(PIXEL_FORMATS)}")
 
@@ -108,6 +120,8 @@ class LucidFrameSource(Backend):
         self._arena = arena
         self.serial, self.options = serial, options or LucidOptions()
         self._device = None
+        self._edge_node: str | None = None  # the timestamp node of the sync line's edge events
+        self.sync_edges = LineEdgeLog()
         self.info = DeviceInfo(model="LUCID", serial=serial or "", width=0, height=0, backend="lucid", live=True)
 
     def open(self) -> None:
@@ -134,9 +148,12 @@ class LucidFrameSource(Backend):
             stream.set("StreamBufferHandlingMode", "OldestFirst")  # keep every frame; the recorder counts drops
             stream.set("StreamAutoNegotiatePacketSize", True)
             stream.set("StreamPacketResendEnable", True)
+            if o.sync_line:
+                self._edge_node = enable_line_edge_events(nodes, o.sync_line)
         except DeviceError:
             self.close()
             raise
+        self._nodes = nodes
         self.exposure_us = float(report.applied.get("ExposureTime", o.exposure_us))  # what the camera took
         width, height = int(nodes.get("Width") or 0), int(nodes.get("Height") or 0)
         self.line_time_us, source = line_time_and_source(nodes, height, o.line_time_us)
@@ -144,6 +161,7 @@ class LucidFrameSource(Backend):
                                width=width, height=height, backend="lucid", live=True,
                                firmware=str(infos[0].get("version", "")),
                                extra={"line_time_source": source, "pixel_format": o.pixel_format,
+                                      **({"sync_line": o.sync_line} if o.sync_line else {}),
                                       **{k: str(v) for k, v in report.applied.items()}})
         super().open()
 
@@ -151,6 +169,8 @@ class LucidFrameSource(Backend):
         self._start_pass("frames")
         factory = self._arena.buffer.BufferFactory
         device = self._device
+        if self._edge_node:
+            device.initialize_events()
         device.start_stream(10)
         try:
             while self._opened:
@@ -165,9 +185,30 @@ class LucidFrameSource(Backend):
                     frame = self._to_frame(item)
                 finally:
                     factory.destroy(item)
+                if self._edge_node:
+                    self._drain_edge_events()
                 yield frame
         finally:
             device.stop_stream()
+            if self._edge_node:
+                self._drain_edge_events()
+                device.deinitialize_events()
+
+    def _drain_edge_events(self) -> None:
+        """Every sync-line edge event waiting in Arena's events engine, into `sync_edges` (never blocks).
+
+        Only the sync line's event is enabled, so each processed event updated its timestamp node.
+        """
+        for _ in range(100):  # the engine's queue holds 100 events
+            try:
+                self._device.wait_on_event(0)  # 0 ms: process a waiting event, or raise TimeoutError
+            except TimeoutError:
+                return
+            except Exception as error:  # noqa: BLE001 - arena_api raises its own types
+                raise DeviceError(f"{self._nodes.who}: sync-line events failed: {first_line(error)}") from None
+            ns = line_edge_ns(self._nodes, self._edge_node)
+            if ns is not None:
+                self.sync_edges.add(ns)
 
     def _to_frame(self, item) -> RSFrame:
         encoding, bits = PIXEL_FORMATS[self.options.pixel_format]

@@ -15,6 +15,7 @@ Replies echo the command in byte 0 and give the status in byte 1 (0 = success).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from drivers.errors import DeviceError
@@ -144,6 +145,27 @@ class SyncBox:
         time.sleep(width_ms / 1000)
         self.set_level(False)
         return t
+
+    def marker(self, rs_source: object = None, *, wait_s: float = 1.0) -> Callable[[str], tuple[int, int]]:
+        """The recorder's `markers` callback: pulse, then wait for the RS camera's own stamp of that pulse.
+
+        An RS source that time-stamps its sync line (`sync_edges`, a `drivers.genicam.LineEdgeLog`:
+        LUCID with `sync_line`) reports the edge a frame or two later, from its frame loop on the
+        recorder's thread; up to `wait_s` is waited for it (the recorder's queues hold seconds).
+        Returns (host time ns, RS time ns or 0 where the camera gave none).
+        """
+        edges = getattr(rs_source, "sync_edges", None)
+
+        def mark(label: str) -> tuple[int, int]:
+            seen = edges.count() if edges is not None else 0
+            host = self.pulse()
+            deadline = time.monotonic() + (wait_s if edges is not None else 0.0)
+            while edges is not None and edges.count() == seen and time.monotonic() < deadline:
+                time.sleep(0.002)
+            new = edges.since(seen) if edges is not None else []
+            return host, (new[0] if new else 0)
+
+        return mark
 
     def _command(self, payload: list[int]) -> bytes:
         if self._dev is None:

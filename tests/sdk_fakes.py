@@ -357,15 +357,55 @@ class _NodeMap:
         return self.get_node(name)
 
 
+class _Events:
+    """SFNC event control as Arena runs it: EventSelector / EventNotification per event, the events
+    engine (`initialize_events`, `wait_on_event`, `deinitialize_events`), and the data nodes an event
+    updates when it is processed (`Event<Line>RisingEdgeTimestamp`, ns: LUCID's tick is 1 GHz)."""
+
+    ENTRIES = ["ExposureEnd", "Line0RisingEdge", "Line0FallingEdge", "Line2RisingEdge", "Line3RisingEdge", "Test"]
+
+    def __init__(self, lines: _LineNodes) -> None:
+        self.lines, self.initialized, self.pending = lines, False, []
+        self.notify = dict.fromkeys(self.ENTRIES, "Off")
+        self.selector = _ArenaNode("ExposureEnd", entries=self.ENTRIES)
+        self.notification = _Selected(self, "notify", True, ["Off", "On"])
+        self.stamps = {e: _ArenaNode(0, writable=False) for e in self.ENTRIES if "Line" in e}
+
+    def nodes(self) -> dict:
+        return {"EventSelector": self.selector, "EventNotification": self.notification,
+                "TimestampTickFrequency": _ArenaNode(1_000_000_000, writable=False),
+                **{f"Event{e}Timestamp": node for e, node in self.stamps.items()}}
+
+    def edge(self, line: str, t_ns: int) -> None:
+        """A rising edge reaches `line`: an event is queued if the line is an input and its event is on."""
+        entry = f"{line}RisingEdge"
+        if self.initialized and self.lines.mode.get(line) == "Input" and self.notify.get(entry) == "On":
+            self.pending.append((entry, t_ns))
+
+    def wait(self, timeout: int) -> None:
+        if not self.initialized:
+            raise ArenaNodeError("events engine not initialized: call initialize_events() first")
+        if not self.pending:
+            raise TimeoutError("no event")  # arena_api: GenICam TimeoutException as TimeoutError
+        entry, t_ns = self.pending.pop(0)
+        self.stamps[entry]._value = t_ns
+
+
 class FakeArenaDevice:
-    """A LUCID Triton through arena_api `version` ("2.0.1": pdata; "1.0": pbytes)."""
+    """A LUCID Triton through arena_api `version` ("2.0.1": pdata; "1.0": pbytes).
+
+    `line_pulses`: {frame index: [(line, camera time ns), ...]}: sync-box edges reaching the camera's
+    inputs while that frame is taken.
+    """
 
     def __init__(self, version: str = "2.0.1", *, width: int = 64, height: int = 48, n_frames: int = 5,
-                 ptp_lock_s: float | None = 0.05) -> None:
+                 ptp_lock_s: float | None = 0.05, line_pulses: dict | None = None, period_s: float = 0.0) -> None:
         self.version, self.width, self.height, self.n_frames = version, width, height, n_frames
+        self.line_pulses, self.period_s, self._t0 = line_pulses or {}, period_s, time.monotonic()
         self.ptp_lock_s, self.ptp_enabled_at = ptp_lock_s, None
         self.k, self.requeued, self.streaming = 0, 0, False
         lines = self.lines = _LineNodes()
+        self.events = _Events(lines)
         rate_enable = _ArenaNode(False)
         # Coupled like a real sensor: a frame period holds the exposure plus the readout overhead,
         # so the longest exposure follows the rate and the highest rate follows the exposure.
@@ -384,7 +424,8 @@ class FakeArenaDevice:
             "PtpEnable": ptp_enable,
             "PtpStatus": _ArenaNode(self._ptp_status, writable=False),
             "LineSelector": lines.selector, "LineMode": lines.line_mode, "LineSource": lines.line_source,
-            "Width": _ArenaNode(width, writable=False), "Height": _ArenaNode(height, writable=False)})
+            "Width": _ArenaNode(width, writable=False), "Height": _ArenaNode(height, writable=False),
+            **self.events.nodes()})
         self._ptp_enable = ptp_enable
         self.tl_stream_nodemap = _NodeMap({
             "StreamBufferHandlingMode": _ArenaNode("NewestOnly", entries=["OldestFirst", "NewestOnly"]),
@@ -400,14 +441,31 @@ class FakeArenaDevice:
         return "Listening"
 
     def start_stream(self, n: int) -> None:
-        self.streaming = True
+        self.streaming, self._t0 = True, time.monotonic()
+
+    def camera_ns(self) -> int:
+        """The camera's clock now (its frames' timestamps run on it: 1 s at the stream's start)."""
+        return 1_000_000_000 + round((time.monotonic() - self._t0) * 1e9)
 
     def stop_stream(self) -> None:
         self.streaming = False
 
+    def initialize_events(self) -> None:
+        self.events.initialized = True
+
+    def deinitialize_events(self) -> None:
+        self.events.initialized, self.events.pending = False, []
+
+    def wait_on_event(self, timeout: int | None = None) -> None:
+        self.events.wait(timeout)
+
     def get_buffer(self, timeout: int = 2000):  # noqa: ANN201
         if self.k >= self.n_frames:
             raise TimeoutError("no buffer")  # the SDK raises on timeout
+        if self.period_s:  # a camera delivers at its frame rate
+            time.sleep(max(0.0, self._t0 + self.k * self.period_s - time.monotonic()))
+        for line, t_ns in self.line_pulses.get(self.k, ()):
+            self.events.edge(line, t_ns)
         n = self.width * self.height
         data = (ctypes.c_ubyte * n)(*((np.arange(n) + self.k) % 256))
         fields = dict(width=self.width, height=self.height, frame_id=self.k, is_incomplete=False,
@@ -440,12 +498,14 @@ class FakeMcp2221:
     """hidapi's `hid.device` for an MCP2221A: SET SRAM / SET GPIO with the chip's replies.
 
     `gp`: GP0..GP3 settings (function bits 2..0; 0 = GPIO); SET GPIO on a non-GPIO pin answers 0xEE.
-    `fail_status`: every reply's status byte; `silent`: reads time out (hidapi returns []).
+    `fail_status`: every reply's status byte; `silent`: reads time out (hidapi returns []);
+    `wired_to(pin, high)`: called when an output pin changes level (what the pin drives).
     """
 
     def __init__(self, *, gp=(0x01, 0x02, 0x08, 0x00), fail_status: int = 0, present: bool = True,
-                 silent: bool = False) -> None:
+                 silent: bool = False, wired_to=None) -> None:
         self.written, self.gp, self.fail_status, self.present, self.silent = [], list(gp), fail_status, present, silent
+        self.wired_to = wired_to
 
     def open(self, vid: int, pid: int) -> None:
         if not self.present or (vid, pid) != (0x04D8, 0x00DD):
@@ -465,7 +525,10 @@ class FakeMcp2221:
                 base = 2 + 4 * pin
                 if self.gp[pin] & 0x07 == 0:
                     if cmd[base]:
+                        was = self.gp[pin] & 0x10
                         self.gp[pin] = (self.gp[pin] & ~0x10) | (0x10 if cmd[base + 1] else 0)
+                        if self.wired_to and was != self.gp[pin] & 0x10 and not self.gp[pin] & 0x08:
+                            self.wired_to(pin, bool(cmd[base + 1]))
                     if cmd[base + 2]:
                         self.gp[pin] = (self.gp[pin] & ~0x08) | (0x08 if cmd[base + 3] else 0)
         return len(data)

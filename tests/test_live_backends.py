@@ -153,6 +153,46 @@ def test_lucid_busy_camera_is_one_line_not_the_sdks_exception():
     assert "\n" not in str(e.value)
 
 
+def test_lucid_time_stamps_the_sync_box_pulses_on_its_sync_line(tmp_path):
+    # The box pulses Line0; the camera sends a Line0RisingEdge event with the edge's time on its own
+    # clock, and the recorder stores it beside the host time: a marker both clocks stamped.
+    device = FakeArenaDevice(n_frames=40, period_s=0.02)
+    edges: list[int] = []
+
+    def wire(pin: int, high: bool) -> None:  # GP0 drives the camera's opto input
+        if high:
+            edges.append(device.camera_ns())
+            device.events.edge("Line0", edges[-1])
+
+    source = _lucid(device, sync_line="Line0")
+    with SyncBox(pin=0, hid_module=fake_hidapi(FakeMcp2221(gp=(0x08,) * 4, wired_to=wire))) as box, source:
+        nm = device.nodemap
+        assert nm["EventSelector"].value == "Line0RisingEdge" and nm["EventNotification"].value == "On"
+        assert source.info.extra["sync_line"] == "Line0"
+        result = record(SessionWriter(tmp_path / "marked.mcap"), source, None, duration_s=0.3,
+                        markers=box.marker(source))
+    with SessionReader(tmp_path / "marked.mcap") as s:
+        markers = s.sync_marker_records()
+        first_frame = next(iter(s.frames())).exposure_start_ns
+    assert [m.label for m in markers] == ["start", "stop"] and len(edges) == 2
+    assert [m.rs_time_ns for m in markers] == edges == [m["rs_time_ns"] for m in result.markers]
+    assert 0 < edges[0] - first_frame < 0.2e9 and not device.events.initialized  # events engine shut down
+
+
+def test_lucid_sync_line_needs_an_input_with_an_edge_event():
+    with pytest.raises(DeviceError, match=r"no Line1RisingEdge event \(EventSelector offers ExposureEnd, Line0"):
+        _lucid(FakeArenaDevice(), sync_line="Line1", exposure_active_line="Line2").open()
+    with pytest.raises(ValueError, match="sync_line Line1 is the exposure_active_line"):
+        LucidOptions(sync_line="Line1")
+
+
+def test_sync_box_marker_without_an_rs_stamp_is_host_time_only():
+    # A camera that does not time-stamp its sync line (or the GenTL route): the event side alone.
+    with SyncBox(pin=0, hid_module=fake_hidapi(FakeMcp2221(gp=(0x08,) * 4))) as box:
+        host, rs = box.marker(object())("start")
+    assert rs == 0 and abs(host - time.time_ns()) < 5e9
+
+
 # --- Prophesee Metavision HAL ------------------------------------------------------------------------------
 def _stream_all(source: PropheseeEventSource, hal: FakeHal) -> list:
     """Read a live stream until the fake has sent its payload, then close (as a recording's end does)."""

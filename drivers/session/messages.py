@@ -7,7 +7,7 @@
 | /events | event_camera_msgs/msg/EventPacket | raw EVT 3.0 bytes as the sensor sent them, triggers included |
 | /truth/gs_image | sensor_msgs/msg/Image | simulated sessions only: sharp GS image (mono16, linear) at header.stamp |
 | /gs/image | sensor_msgs/msg/Image | `rig correct` output (its own file): GS frame at header.stamp, RS clock |
-| /sync/markers | hybrid_rig_msgs/msg/SyncMarker | sync-box pulses (start, stop), host clock of frames and packets |
+| /sync/markers | hybrid_rig_msgs/msg/SyncMarker | sync-box pulses (start, stop): host clock, RS camera's stamp |
 
 The two hot messages (Image, EventPacket) are a small header plus one byte array: `image_cdr` and
 `packet_cdr` serialize them with a few struct packs and one copy of the payload, byte for byte what
@@ -95,6 +95,7 @@ int64 host_time_ns         # host clock when the frame arrived""",
 {_HEADER}
 string label               # start or stop
 int64 host_time_ns         # host clock (time.time_ns, as frames and packets) just before the pulse
+int64 rs_time_ns           # the RS camera's time of the edge on its input line (its clock); 0: not stamped
 {_DEPS}""",
 }
 IMAGE_TYPE = "sensor_msgs/msg/Image"
@@ -181,9 +182,9 @@ def packet_from_message(msg) -> EventPacket:
                        host_time_ns=stamp_ns(msg.header.stamp), encoding=msg.encoding)
 
 
-def marker_message(label: str, host_time_ns: int) -> dict:
+def marker_message(label: str, host_time_ns: int, rs_time_ns: int = 0) -> dict:
     return {"header": {"stamp": stamp(host_time_ns), "frame_id": "sync_box"}, "label": label,
-            "host_time_ns": host_time_ns}
+            "host_time_ns": host_time_ns, "rs_time_ns": rs_time_ns}
 
 
 # --- CDR without a per-field walk, for the two messages that carry the bulk of the bytes ----------------

@@ -13,6 +13,7 @@ import os
 import zlib
 from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from mcap.reader import SeekingReader
@@ -23,9 +24,18 @@ from drivers.interface import EventPacket, RSFrame
 from drivers.session import messages
 from drivers.session.recover import survey_session
 
-__all__ = ["SessionReader"]
+__all__ = ["SessionReader", "SyncMarker"]
 
 _MAGIC = messages.MCAP_MAGIC
+
+
+class SyncMarker(NamedTuple):
+    """One sync-box pulse: host time (ns, the clock of frames and packets) and the RS camera's own
+    time of the edge (ns, its clock; 0 where it did not stamp it)."""
+
+    label: str
+    host_time_ns: int
+    rs_time_ns: int = 0
 
 
 class SessionReader:
@@ -170,10 +180,16 @@ class SessionReader:
 
     def sync_markers(self) -> list[tuple[str, int]]:
         """Sync-box pulses as (label, host time ns), on the host clock of frames and packets; [] if none."""
+        return [(m.label, m.host_time_ns) for m in self.sync_marker_records()]
+
+    def sync_marker_records(self) -> list[SyncMarker]:
+        """Sync-box pulses with the RS camera's own stamp of each (0 where it gave none); [] if none."""
         out = []
         for _, message, decoded in self._decoded([messages.MARKER_TOPIC]):
             try:
-                out.append((str(decoded.label), int(decoded.host_time_ns)))
+                # Sessions from before the RS stamp was stored have no rs_time_ns field.
+                out.append(SyncMarker(str(decoded.label), int(decoded.host_time_ns),
+                                      int(getattr(decoded, "rs_time_ns", 0))))
             except (ValueError, TypeError, AttributeError) as error:
                 raise SessionError(f"{self.path}: bad sync marker at log time {message.log_time}: {error}") from None
         return out

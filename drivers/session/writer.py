@@ -433,10 +433,12 @@ class SessionWriter:
         self._write(messages.TRUTH_IMAGE_TOPIC, messages.IMAGE_TYPE,
                     messages.image_cdr(counts, "mono16", rs_time_ns, "truth"), log_time_ns)
 
-    def write_marker(self, label: str, host_time_ns: int) -> None:
-        """A sync-box pulse ("start", "stop") at a host time (time.time_ns, the clock of frames and packets)."""
-        self._write(messages.MARKER_TOPIC, messages.MARKER_TYPE,
-                    self._encode(messages.MARKER_TYPE, messages.marker_message(label, host_time_ns)), host_time_ns)
+    def write_marker(self, label: str, host_time_ns: int, rs_time_ns: int = 0) -> None:
+        """A sync-box pulse ("start", "stop") at a host time (time.time_ns, the clock of frames and packets),
+        with the RS camera's own stamp of the edge where it gave one (0: none)."""
+        message = messages.marker_message(label, host_time_ns, rs_time_ns)
+        self._write(messages.MARKER_TOPIC, messages.MARKER_TYPE, self._encode(messages.MARKER_TYPE, message),
+                    host_time_ns)
 
     # --- compression --------------------------------------------------------------------------
     def set_compression(self, compression: str) -> None:
