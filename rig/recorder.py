@@ -60,7 +60,7 @@ class RecordingResult:
     error: str | None = None
     # Chunk compression over time: [{"compression", "from_s", "seconds", "chunks"}], one entry unless degraded.
     compression: list[dict] = field(default_factory=list)
-    markers: list[dict] = field(default_factory=list)  # sync-box pulses: {"label", "host_time_ns"}
+    markers: list[dict] = field(default_factory=list)  # sync-box pulses: {"label", "host_time_ns", "rs_time_ns"}
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -174,7 +174,7 @@ class _Degrader:
 def record(writer: SessionWriter, frames: FrameSource | None, events: EventSource | None, *,
            duration_s: float | None = None, truth: Iterator[tuple[np.ndarray, int, int]] | None = None,
            stop: threading.Event | None = None, progress: Callable[[str], None] | None = None,
-           markers: Callable[[str], int | None] | None = None, frame_queue: int = 80,
+           markers: Callable[[str], int | tuple[int, int] | None] | None = None, frame_queue: int = 80,
            packet_queue: int = 2000) -> RecordingResult:
     """Record until the sources end, `duration_s` of wall time passes, or `stop` is set.
 
@@ -185,7 +185,8 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
         progress: called about twice a second with a one-line status.
         markers: called with "start" once the cameras stream and "stop" before they are stopped
             (a sync box pulses both trigger inputs there); the host time it returns (time.time_ns,
-            the clock of frames and packets) is stored in the session's /sync/markers topic.
+            the clock of frames and packets), or (host time, the RS camera's stamp of the pulse), is
+            stored in the session's /sync/markers topic.
         frame_queue, packet_queue: items each camera may have waiting before a live camera drops:
             4 s of the worst-case rig (2880x1860 Bayer8 at 20 fps: 430 MB; EVT3 at 50 Mev/s in 2 ms
             packets: 520 MB), to ride out a busy host while cheaper compression catches up.
@@ -329,11 +330,14 @@ def _is_live(source: object) -> bool:
     return bool(getattr(getattr(source, "info", None), "live", False))
 
 
-def _mark(writer: SessionWriter, markers: Callable[[str], int | None], label: str, marks: list[dict]) -> None:
-    host_time_ns = markers(label)
-    if host_time_ns is not None:
-        writer.write_marker(label, host_time_ns)
-        marks.append({"label": label, "host_time_ns": host_time_ns})
+def _mark(writer: SessionWriter, markers: Callable[[str], int | tuple[int, int] | None], label: str,
+          marks: list[dict]) -> None:
+    stamped = markers(label)
+    if stamped is None:
+        return
+    host_time_ns, rs_time_ns = stamped if isinstance(stamped, tuple) else (stamped, 0)
+    writer.write_marker(label, host_time_ns, rs_time_ns)
+    marks.append({"label": label, "host_time_ns": host_time_ns, "rs_time_ns": rs_time_ns})
 
 
 def _write(writer: SessionWriter, stream: _Stream, item: object) -> int:

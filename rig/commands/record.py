@@ -216,11 +216,11 @@ def run_record(args: argparse.Namespace) -> int:
         live = frames.info.live or events.info.live
         try:  # the recorder stores the box's markers in the session (/sync/markers)
             result = record(writer, frames, events, duration_s=args.duration if live else None, truth=truth,
-                            progress=_progress, markers=(lambda what: box.pulse()) if box else None)
+                            progress=_progress, markers=box.marker(frames) if box else None)
         finally:
             if box:
                 box.close()
         if result.markers:
-            print("sync box markers (host ns): " + ", ".join(f"{m['label']} {m['host_time_ns']}"
-                                                             for m in result.markers))
+            print("sync box markers (host ns, RS camera ns): " + ", ".join(
+                f"{m['label']} {m['host_time_ns']} {m['rs_time_ns'] or 'not stamped'}" for m in result.markers))
     return _finish(result)
