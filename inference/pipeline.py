@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.errors import SessionError
+from drivers.errors import RigError, SessionError, first_line
+from inference.errors import ModelError
 from inference.plan import CorrectionPlan, TargetTimes, check_calibration, plan_correction
 from inference.scoring import SCORE_KEYS, score_frame
 from inference.sinks import OUTPUT_KINDS, SinkContext, open_sinks
@@ -98,7 +99,7 @@ class SessionOutput:
         Raises:
             SessionError: no selected frame could be corrected (no target time or no events in any).
         """
-        written = {sink.kind: path for sink in self._sinks if (path := sink.close()) is not None}
+        written = self.close()
         if not self.records and not self.skipped:
             raise SessionError(f"{self.plan.session}: no target time lies inside a selected frame's readout window "
                                f"(the frames span {self._span[0]:.0f} to {self._span[1]:.0f} us on the RS clock)")
@@ -106,6 +107,22 @@ class SessionOutput:
             raise SessionError(f"{self.plan.session}: no frame could be corrected (no events in any selected frame's "
                                "window: is this the calibration for this session?)")
         return self._write_report(written, time.perf_counter() - self._started)
+
+    def close(self) -> dict:
+        """Finish every sink's file (each one even when another fails to close); {kind: path} of those written.
+
+        Also the way out of a failed run: an MP4 or MCAP closed here is valid up to the last frame added.
+        """
+        written, failure = {}, None
+        for sink in self._sinks:
+            try:
+                if (path := sink.close()) is not None:
+                    written[sink.kind] = path
+            except Exception as error:  # noqa: BLE001 - the other sinks are closed first, then it is raised
+                failure = failure or error
+        if failure is not None:
+            raise failure
+        return written
 
     def _write_report(self, written: dict, seconds: float) -> dict:
         plan, records = self.plan, sorted(self.records, key=lambda r: r["frame"])
@@ -128,11 +145,41 @@ class SessionOutput:
 def correct_session(plan: CorrectionPlan, unroller: Unroller, out_dir: str | Path,
                     settings: RunSettings = RunSettings(), *,  # noqa: B008 - frozen, so sharing it is safe
                     progress: Callable[[int, int], None] | None = None) -> dict:
-    """Correct the plan's frames into `out_dir` in this process; returns the report (also report.json)."""
+    """Correct the plan's frames into `out_dir` in this process; returns the report (also report.json).
+
+    Raises:
+        RigError: as `plan`, `windows` and `SessionOutput.finish` raise; a frame whose correction fails
+            otherwise is a one-line `ModelError` naming the session and the frame. Either way the outputs
+            are closed first, so the MP4 and MCAP are valid files holding every frame before the failure.
+    """
     output = SessionOutput(plan, out_dir, dataclasses.replace(settings, device=unroller.device),
                            model=unroller.source)
-    for done, window in enumerate(windows(plan)):
-        output.add(correct_window(unroller, window, tile=settings.tile))
-        if progress:
-            progress(done + 1, len(plan.frames))
+    try:
+        for done, window in enumerate(windows(plan)):
+            output.add(_correct_frame(unroller, window, plan, settings.tile))
+            if progress:
+                progress(done + 1, len(plan.frames))
+    except BaseException:  # Ctrl-C too: what was written stays a valid file
+        _close_after_failure(output)
+        raise
     return output.finish()
+
+
+def _correct_frame(unroller: Unroller, window: Window, plan: CorrectionPlan, tile: int | None) -> Corrected:
+    """`correct_window`, with a failure that is not already a RigError as one line naming the session and frame."""
+    try:
+        return correct_window(unroller, window, tile=tile)
+    except RigError:
+        raise
+    except Exception as error:
+        raise ModelError(f"{plan.session}: frame {window.index}: correction failed ({type(error).__name__}: "
+                         f"{first_line(error)}); the outputs hold the frames before it") from error
+
+
+def _close_after_failure(output: SessionOutput) -> None:
+    """Close the outputs of a run that failed (a sink that cannot close is warned about: the run's error is raised)."""
+    try:
+        output.close()
+    except Exception as error:  # noqa: BLE001 - the run's own error is the one to raise
+        warnings.warn(f"{output.out_dir}: an output could not be closed after the failure: {first_line(error)}",
+                      stacklevel=3)

@@ -254,3 +254,45 @@ def test_absolute_times_outside_every_window_say_so(scene, tiny_model_path, tmp_
         _correct(session, calib, tmp_path / "out", times=TargetTimes.parse("5", absolute=True),
                         model=tiny_model_path)
     assert not (tmp_path / "out").exists()
+
+
+class _FailsOnFrame:
+    """An Unroller stand-in: each GS frame is the RS frame itself, until it raises on frame `fail_at`."""
+
+    source, device = "fake", "cpu"
+
+    def __init__(self, fail_at: int, error: Exception) -> None:
+        self.fail_at, self.error, self.calls = fail_at, error, 0
+
+    def correct(self, rs, events, timing, targets_us, *, tile=None):
+        if self.calls == self.fail_at:
+            raise self.error
+        self.calls += 1
+        return [rs.copy() for _ in targets_us]
+
+
+@pytest.mark.parametrize("error, expected", [
+    (RuntimeError("CUDA out of memory\n(a second line the user need not see)"),
+     "{session}: frame 3: correction failed (RuntimeError: CUDA out of memory)"),
+    (ModelError("the model does not fit this input"), "the model does not fit this input")])  # raised as it is
+def test_a_frame_that_raises_leaves_closed_readable_outputs(scene, tmp_path, error, expected):
+    # The unroller raises on the fourth frame (index 3): the error is one line (naming the session and the
+    # frame when it was not already ours), and the MP4 and MCAP were finished: they hold the frames before it.
+    from mcap.reader import make_reader
+
+    session, calib = scene
+    plan = plan_correction(session, calib, times=TargetTimes(count=2))
+    assert len(plan.frames) > 3
+    out = tmp_path / "out"
+    with pytest.raises(ModelError) as raised:
+        correct_session(plan, _FailsOnFrame(3, error), out, RunSettings(outputs=("png", "mp4", "mcap")))
+    message = str(raised.value)
+    assert "\n" not in message and expected.format(session=session) in message, message
+    video = cv2.VideoCapture(str(out / "gs.mp4"))
+    assert video.isOpened() and int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 3 * 2
+    with open(out / "corrected.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()  # present only when the writer was finished
+        assert summary is not None and summary.statistics.message_count == 3 * 2
+        assert sum(1 for _ in reader.iter_messages()) == 3 * 2
+    assert len(list((out / "frames").glob("*.png"))) == 3 * 2 and not (out / "report.json").exists()
