@@ -17,10 +17,13 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import zipfile
 from pathlib import Path
 
 import torch
 
+from drivers.errors import RigError, first_line
+from inference.errors import ModelError
 from inference.network import EvUnroll, EvUnrollConfig
 from inference.unroller import BUNDLED_MODEL
 
@@ -73,24 +76,89 @@ def export_pt2(model: EvUnroll, out: Path) -> Path:
     return out
 
 
-def network_from_torchscript(path: Path) -> EvUnroll:
-    """The EvUnroll network holding a TorchScript export's weights (to re-export them as .pt2)."""
-    scripted = torch.jit.load(str(path), map_location="cpu")
-    net = dict(scripted.config_dict)
-    model = EvUnroll(EvUnrollConfig(channels=net["channels"], width=net["width"], depth=net["depth"],
-                                    bins=net["bins"], deblur=bool(net["deblur"])))
-    model.load_state_dict(scripted.state_dict())
+def _why(error: BaseException) -> str:
+    """A torch error as one short clause (its messages run to many lines)."""
+    return f"{type(error).__name__}: {first_line(error)[:200]}"
+
+
+def _existing(path: Path) -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"{path}: no such file")
+    return path
+
+
+def _network(source: Path, net, weights) -> EvUnroll:
+    """An EvUnroll built from a saved config dict and holding `weights`.
+
+    Raises:
+        ModelError: the config or the weights are not an EvUnroll's (named after `source`).
+    """
+    try:
+        model = EvUnroll(EvUnrollConfig(channels=net["channels"], width=net["width"], depth=net["depth"],
+                                        bins=net["bins"], deblur=bool(net["deblur"])))
+        model.load_state_dict(weights)
+    except (KeyError, TypeError, ValueError, RuntimeError) as error:  # missing keys, wrong types, shapes
+        raise ModelError(f"{source}: does not hold an EvUnroll network's config and weights ({_why(error)})") from None
     return model.eval()
 
 
+def network_from_torchscript(path: Path) -> EvUnroll:
+    """The EvUnroll network holding a TorchScript export's weights (to re-export them as .pt2).
+
+    Raises:
+        ModelError: the file is missing, not TorchScript (or cut short), or not an EvUnroll export.
+    """
+    path = _existing(path)
+    try:
+        scripted = torch.jit.load(str(path), map_location="cpu")
+    except Exception as error:  # noqa: BLE001 - torch raises many types for a bad file
+        raise ModelError(f"{path}: not a loadable TorchScript model ({_why(error)})") from None
+    if not hasattr(scripted, "config_dict"):
+        raise ModelError(f"{path}: not an EvUnroll export (no config_dict); export it with inference.export")
+    return _network(path, dict(scripted.config_dict), scripted.state_dict())
+
+
+def _is_torchscript(path: Path) -> bool:
+    """Whether the file is a TorchScript archive (a zip with code and constants.pkl, which checkpoints lack)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return any(name.endswith("/constants.pkl") for name in archive.namelist())
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+def _read_checkpoint(path: Path) -> dict:
+    """A training checkpoint's contents, checked for what an export needs.
+
+    Raises:
+        ModelError: missing, not a torch file (or cut short), or not a checkpoint of inference.train.
+    """
+    path = _existing(path)
+    if _is_torchscript(path):
+        raise ModelError(f"{path}: a TorchScript model, not a training checkpoint (--pt2-from takes a model)")
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain data only: no pickle code
+    except Exception as error:  # noqa: BLE001 - torch raises many types for a bad file
+        raise ModelError(f"{path}: not a checkpoint torch.load can read ({_why(error)})") from None
+    needed = ("network", "model", "config", "state")
+    missing = [k for k in needed if k not in saved] if isinstance(saved, dict) else list(needed)
+    if not missing and not (isinstance(saved["state"], dict) and "history" in saved["state"]):
+        missing = ["state.history"]
+    if missing:
+        raise ModelError(f"{path}: not a checkpoint of inference.train (no {', '.join(missing)})")
+    return saved
+
+
 def export_checkpoint(checkpoint: Path, out: Path = BUNDLED_MODEL, *, pt2: bool = False) -> Path:
-    """TorchScript `out`, its card, and (with `pt2`, the CLI's default) the same weights as `out.pt2`."""
-    saved = torch.load(checkpoint, map_location="cpu", weights_only=True)  # tensors and plain data only: no pickle code
+    """TorchScript `out`, its card, and (with `pt2`, the CLI's default) the same weights as `out.pt2`.
+
+    Raises:
+        ModelError: the checkpoint is missing, unreadable, or not one inference.train wrote.
+    """
+    saved = _read_checkpoint(checkpoint)
     net = saved["network"]
-    model = EvUnroll(EvUnrollConfig(channels=net["channels"], width=net["width"], depth=net["depth"],
-                                    bins=net["bins"], deblur=bool(net["deblur"])))
-    model.load_state_dict(saved["model"])
-    model.eval()
+    model = _network(Path(checkpoint), net, saved["model"])
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.jit.script(model).save(str(out))
     digest = hashlib.sha256(out.read_bytes()).hexdigest()
@@ -120,7 +188,10 @@ def _note_pt2_in_card(model: Path) -> None:
     card_path = model.with_suffix(".card.json")
     if not card_path.is_file():
         return
-    card = json.loads(card_path.read_text())
+    try:
+        card = json.loads(card_path.read_text())
+    except ValueError as error:
+        raise ModelError(f"{card_path}: not a model card (invalid JSON: {error}); the .pt2 was written") from None
     card["formats"] = {"torchscript": model.name, "torch_export": model.with_suffix(".pt2").name,
                        "note": JIT_DEPRECATION}
     card_path.write_text(json.dumps(card, indent=2) + "\n")
@@ -138,11 +209,16 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=BUNDLED_MODEL)
     parser.add_argument("--no-pt2", action="store_true", help="TorchScript only")
     args = parser.parse_args()
-    if args.pt2_from:
-        print(export_pt2(network_from_torchscript(args.pt2_from), args.pt2_from.with_suffix(".pt2")))
-        _note_pt2_in_card(args.pt2_from)
-        return
-    print(export_checkpoint(args.checkpoint, args.out, pt2=not args.no_pt2))
+    try:
+        if args.pt2_from:
+            print(export_pt2(network_from_torchscript(args.pt2_from), args.pt2_from.with_suffix(".pt2")))
+            _note_pt2_in_card(args.pt2_from)
+            return
+        print(export_checkpoint(args.checkpoint, args.out, pt2=not args.no_pt2))
+    except RigError as error:
+        parser.exit(1, f"{parser.prog}: error: {error}\n")
+    except OSError as error:  # an output folder or file that cannot be written
+        parser.exit(1, f"{parser.prog}: error: {error.filename or args.out}: {error.strerror or error}\n")
 
 
 if __name__ == "__main__":
