@@ -209,40 +209,62 @@ def write_split(out: Path, split: str, samples: int, *, first: int = 0, per_shar
     """Samples first .. first + samples - 1 of `split`, in shards of `per_shard` (same index, same sample).
 
     With `textures="photos"`, the shards are named `photos-SPLIT-*.npz` and use `PHOTO_SPLITS`.
+
+    Raises:
+        DataError: `samples` or `per_shard` under 1, `first` negative, or more samples than the split has
+            seeds (all checked before anything is written); no photographs installed (see `split_configs`).
     """
+    if samples < 1 or per_shard < 1 or first < 0:
+        raise DataError(f"samples and per_shard must be 1 or more and first 0 or more, not samples={samples}, "
+                        f"per_shard={per_shard}, first={first}")
     lo, hi, config_of, rows = split_configs(split, textures)
+    end = first + samples
+    if lo + end > hi:  # a seed past the split's range would be another split's sample
+        raise DataError(f"split {split} has only {hi - lo} seeds: samples {first} to {end - 1} asked for")
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    end = first + samples
     for shard in range(first, end, per_shard):
         arrays = {}
         for k in range(shard, min(end, shard + per_shard)):
-            seed = lo + k
-            if seed >= hi:
-                raise ValueError(f"split {split} has only {hi - lo} seeds")
-            arrays.update(make_sample(config_of(seed), rows=rows).to_arrays(f"{k}_"))
+            arrays.update(make_sample(config_of(lo + k), rows=rows).to_arrays(f"{k}_"))
         path = out / f"{'photos-' if textures == 'photos' else ''}{split}-{shard:06d}.npz"
         np.savez_compressed(path, **arrays)
         written.append(path)
     return written
 
 
+def _at_least(low: int):
+    """An argparse type: an integer of `low` or more (argparse then names the option in its one-line error)."""
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < low:
+            raise ValueError(text)
+        return value
+
+    parse.__name__ = f"integer of {low} or more"  # argparse's message: "invalid integer of 1 or more value: '0'"
+    return parse
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description="write simulated samples for training or evaluation")
     parser.add_argument("--split", choices=sorted(SPLITS), required=True)
-    parser.add_argument("--samples", type=int, required=True)
+    parser.add_argument("--samples", type=_at_least(1), required=True)
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--first", type=int, default=0, help="index of the first sample (to write a split in parts)")
+    parser.add_argument("--first", type=_at_least(0), default=0,
+                        help="index of the first sample (to write a split in parts)")
     parser.add_argument("--textures", choices=("builtin", "photos"), default="builtin",
                         help="scene textures: scikit-image's and procedural ones, or the installed photographs "
                              "(python -m inference.photos lists them) with the fitted sensor noise")
-    parser.add_argument("--per-shard", type=int, default=50, help="samples per .npz file")
+    parser.add_argument("--per-shard", type=_at_least(1), default=50, help="samples per .npz file")
     args = parser.parse_args()
     try:
         paths = write_split(args.out, args.split, args.samples, first=args.first, textures=args.textures,
                             per_shard=args.per_shard)
     except DataError as error:
         raise SystemExit(f"inference.dataset: {error}") from None
+    except OSError as error:  # an --out that cannot be made or written (a file, no permission, disk full)
+        raise SystemExit(f"inference.dataset: {error.filename or args.out}: cannot write: "
+                         f"{error.strerror or error}") from None
     for path in paths:
         print(path)
 

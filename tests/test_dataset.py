@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from inference.dataset import HELD_OUT_TEXTURES, SPLITS, TRAIN_TEXTURES, crop_sample, make_sample, random_config
 from inference.physics import physics_unroll
@@ -43,3 +44,47 @@ def test_same_seed_same_sample_and_held_out_splits_are_disjoint():
     assert all(hi <= lo2 for (_, hi), (lo2, _) in zip(ranges, ranges[1:], strict=False))
     noisy = random_config(SPLITS["test-noisy"][0], textures=HELD_OUT_TEXTURES, noisy=True)
     assert noisy.scene.texture in HELD_OUT_TEXTURES and noisy.events.background_hz >= 0.5
+
+
+def _dataset_cli(monkeypatch, capsys, *argv) -> tuple[int, str]:
+    """`python -m inference.dataset ARGV` in this process: (exit status, stderr)."""
+    from inference import dataset
+
+    monkeypatch.setattr("sys.argv", ["python -m inference.dataset", *map(str, argv)])
+    with pytest.raises(SystemExit) as exited:
+        dataset.main()
+    code = exited.value.code
+    if isinstance(code, str):  # SystemExit(message): Python prints it to stderr and exits 1
+        return 1, code
+    return code, capsys.readouterr().err.strip()
+
+
+def test_bad_cli_arguments_are_one_line_errors_and_write_nothing(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "out"
+    for argv, problem in [(("--samples", 2, "--per-shard", 0), "argument --per-shard: invalid integer of 1 or more"),
+                          (("--samples", 0), "argument --samples: invalid integer of 1 or more value: '0'"),
+                          (("--samples", -3), "argument --samples: invalid integer of 1 or more value: '-3'"),
+                          (("--samples", 1, "--first", -1), "argument --first: invalid integer of 0 or more"),
+                          (("--samples", 2, "--first", 999_999), "split train has only 1000000 seeds")]:
+        code, err = _dataset_cli(monkeypatch, capsys, "--split", "train", "--out", out, *argv)
+        assert code in (1, 2) and problem in err.splitlines()[-1], err  # argparse: usage line, then the error
+    assert not out.exists()
+
+
+def test_an_unwritable_out_is_one_line_naming_it(tmp_path, monkeypatch, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    code, err = _dataset_cli(monkeypatch, capsys, "--split", "train", "--samples", 1, "--out", blocker / "data")
+    assert code == 1 and "\n" not in err and err.startswith(f"inference.dataset: {blocker}") and "cannot write" in err
+
+
+def test_write_split_refuses_bad_counts_before_writing(tmp_path):
+    from inference.dataset import write_split
+    from inference.errors import DataError
+
+    for kwargs in ({"samples": 1, "per_shard": 0}, {"samples": 0}, {"samples": -1}, {"samples": 1, "first": -1}):
+        with pytest.raises(DataError, match="must be 1 or more"):
+            write_split(tmp_path / "out", "test-clean", **kwargs)
+    with pytest.raises(DataError, match="split test-clean has only 1000 seeds: samples 999 to 1000"):
+        write_split(tmp_path / "out", "test-clean", 2, first=999)
+    assert not (tmp_path / "out").exists()
