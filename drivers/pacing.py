@@ -12,15 +12,25 @@ from typing import TypeVar
 
 from drivers.interface import EventPacket, RSFrame
 
-__all__ = ["PacedSource", "paced"]
+__all__ = ["PacedSource", "check_factor", "host_paced", "paced"]
 
 T = TypeVar("T")
 
 
-def paced(items: Iterable[T], time_ns: Callable[[T], int], factor: float) -> Iterator[T]:
-    """Yield items no faster than their timestamps allow, sped up by `factor`."""
+def check_factor(factor: float) -> float:
+    """`factor`, when it is a speed-up pacing can keep (positive).
+
+    Raises:
+        ValueError: zero, negative or NaN.
+    """
     if not factor > 0:
         raise ValueError(f"pacing factor must be positive, not {factor}")
+    return factor
+
+
+def paced(items: Iterable[T], time_ns: Callable[[T], int], factor: float) -> Iterator[T]:
+    """Yield items no faster than their timestamps allow, sped up by `factor`."""
+    check_factor(factor)
     start_wall = None
     start_item = 0
     for item in items:
@@ -33,6 +43,14 @@ def paced(items: Iterable[T], time_ns: Callable[[T], int], factor: float) -> Ite
         yield item
 
 
+def host_paced(items: Iterable[T], factor: float | None) -> Iterable[T]:
+    """Frames or packets no faster than their host receive times allow (`factor` x real time); None: unpaced.
+
+    The one rule for sources that pace themselves (`PacedSource`, the replay backend's `pace`).
+    """
+    return items if factor is None else paced(items, _host_time, factor)
+
+
 class PacedSource:
     """Wraps a frame or event source; `frames()` / `packets()` keyed on `host_time_ns`.
 
@@ -40,9 +58,7 @@ class PacedSource:
     """
 
     def __init__(self, source, factor: float = 1.0) -> None:
-        if not factor > 0:
-            raise ValueError(f"pacing factor must be positive, not {factor}")
-        self.source, self.factor = source, factor
+        self.source, self.factor = source, check_factor(factor)
 
     @property
     def info(self):  # noqa: ANN201 - the wrapped source's DeviceInfo
@@ -62,10 +78,10 @@ class PacedSource:
         self.close()
 
     def frames(self) -> Iterator[RSFrame]:
-        return paced(self.source.frames(), _host_time, self.factor)
+        return host_paced(self.source.frames(), self.factor)
 
     def packets(self) -> Iterator[EventPacket]:
-        return paced(self.source.packets(), _host_time, self.factor)
+        return host_paced(self.source.packets(), self.factor)
 
 
 def _host_time(item: RSFrame | EventPacket) -> int:

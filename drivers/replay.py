@@ -1,8 +1,9 @@
 """The file backend: a recorded session read back as a frame source and an event source.
 
 As fast as possible by default; `pace=1.0` replays in real time (2.0 twice as fast), keyed on
-the host receive times stored with each frame and packet (`drivers.pacing`). The event source's
-encoding is the one the session's packets carry.
+the host receive times stored with each frame and packet, by the same rule as
+`drivers.pacing.PacedSource` (`host_paced`). The event source's encoding is the one the session's
+packets carry.
 """
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from drivers.interface import Backend, DeviceInfo, EventPacket, RSFrame
-from drivers.pacing import paced
+from drivers.pacing import check_factor, host_paced
 
-__all__ = ["ReplayEventSource", "ReplayFrameSource", "open_replay_source", "paced"]
+__all__ = ["ReplayEventSource", "ReplayFrameSource", "open_replay_source"]
 
 
 class _Replay(Backend):
@@ -26,7 +27,7 @@ class _Replay(Backend):
         )
 
         self.path = Path(path)
-        self.pace = pace
+        self.pace = None if pace is None else check_factor(pace)
         self._reader_type = SessionReader
         self._reader = None
         with SessionReader(self.path) as reader:  # fail early, with the file's own message
@@ -58,8 +59,7 @@ class ReplayFrameSource(_Replay):
 
     def frames(self) -> Iterator[RSFrame]:
         self._start_pass("frames")
-        items = self._reader.frames()
-        return paced(items, lambda f: f.host_time_ns, self.pace) if self.pace else items
+        return host_paced(self._reader.frames(), self.pace)
 
 
 class ReplayEventSource(_Replay):
@@ -77,8 +77,7 @@ class ReplayEventSource(_Replay):
 
     def packets(self) -> Iterator[EventPacket]:
         self._start_pass("packets")
-        items = self._reader.packets()
-        return paced(items, lambda p: p.host_time_ns, self.pace) if self.pace else items
+        return host_paced(self._reader.packets(), self.pace)
 
 
 def open_replay_source(arg: str, role: str, options: None, context) -> ReplayFrameSource | ReplayEventSource:
