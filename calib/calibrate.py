@@ -21,6 +21,7 @@ from calib.errors import CalibrationError
 from calib.homography import BoardSpec, HomographyResult, blink_views, detect_board, fit_homography
 from calib.light_steps import split_bursts, sync_from_light_steps
 from calib.line_time import LineTimeResult, band_edges_rs_us, line_time_from_led
+from calib.markers import Marker, marker_report, match_markers, sync_from_markers
 from calib.time_sync import (
     SyncMethod,
     SyncResult,
@@ -46,6 +47,8 @@ class SessionData:
     # Per event packet with events: host receive time and its last event's time (event clock), in us.
     packet_host_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     packet_end_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    # Sync-box pulses, their trigger edges matched (their edges are not in `triggers`).
+    markers: list[Marker] = field(default_factory=list)
 
     @property
     def rs_size(self) -> tuple[int, int]:
@@ -59,6 +62,7 @@ def load_session_data(path: str | os.PathLike) -> SessionData:
     with SessionReader(path) as session:
         frames = list(session.frames())
         decoded = list(decode_packets(session.packets()))
+        records = session.sync_marker_records()
     if not frames:
         raise CalibrationError(f"{path}: the session has no RS frames")
     if not decoded:
@@ -67,9 +71,12 @@ def load_session_data(path: str | os.PathLike) -> SessionData:
     triggers = np.concatenate([d.triggers for d in decoded])
     size = (decoded[0].packet.width, decoded[0].packet.height)
     timed = [d for d in decoded if len(d.cd) and d.packet.host_time_ns > 0]
+    packet_host_us = np.array([d.packet.host_time_ns / 1e3 for d in timed])
+    packet_end_us = np.array([float(d.cd["t"].max()) for d in timed])
+    # The sync box pulses the same Trigger In as ExposureActive would: its edges are not frames.
+    markers, triggers = match_markers(records, triggers, packet_host_us, packet_end_us)
     return SessionData(Path(path), frames, cd[np.argsort(cd["t"], kind="stable")], triggers, size,
-                       packet_host_us=np.array([d.packet.host_time_ns / 1e3 for d in timed]),
-                       packet_end_us=np.array([float(d.cd["t"].max()) for d in timed]))
+                       packet_host_us=packet_host_us, packet_end_us=packet_end_us, markers=markers)
 
 
 def calibrate_sync(data: SessionData, *, channel: int | None = None,
@@ -85,6 +92,10 @@ def calibrate_sync(data: SessionData, *, channel: int | None = None,
     ids = np.array([f.frame_id for f in data.frames])
     if len(data.triggers) >= 6:
         return sync_from_triggers(starts, ids, data.triggers, channel=channel)
+    # Sync-box pulses both cameras stamped: exact clock pairs, microseconds (with two, the drift too).
+    markers = sync_from_markers(data.markers)
+    if markers is not None:
+        return markers
     host = sync_from_host_clock(data.frames, data.packet_host_us, data.packet_end_us)
     # The host clock both streams were received on gives the offset to a few milliseconds (USB and
     # driver latency): the content searches go around it, not across seconds of periodic blinking.
@@ -254,19 +265,11 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
     has_led = len(led_times) >= 4
     line = None
     if sync.method != SyncMethod.TRIGGERS:
-        try:
-            steps_sync, line = sync_from_light_steps(data.frames, data.cd, sync, fit_line_time=has_led,
-                                                     homography_event_to_rs=homography_matrix)
-        except CalibrationError as error:
-            result.warnings.append(f"no light-step sync ({error}); the clock is from {sync.method} only")
-        else:
-            sync = steps_sync
-            if line is not None:
-                result.sources["line_time"] = f"light steps: {line.edges_used} band edges against event bursts"
+        sync, line = _light_step_sync(data, sync, has_led, homography_matrix, result)
     if line is None and has_led and ("line_time" in parts or sync.method != SyncMethod.TRIGGERS):
         try:
             line = calibrate_line_time(data, sync)
-            if sync.method not in (SyncMethod.TRIGGERS, SyncMethod.LIGHT_STEPS):  # those clocks need no fold
+            if sync.method not in (SyncMethod.TRIGGERS, SyncMethod.LIGHT_STEPS, SyncMethod.MARKERS):  # no fold
                 sync, line = fold_row0_offset(sync, line)
             result.sources["line_time"] = f"LED: {line.edges_used} band edges against LED edges"
         except CalibrationError as error:
@@ -282,19 +285,69 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
                                    "is the readout records' value; to measure it, record an LED blinking at a few "
                                    "hundred Hz with a short exposure (100 to 300 us) and run `rig calibrate "
                                    "line-time`")
+    if data.markers:
+        sync = dataclasses.replace(sync, markers=marker_report(sync, data.markers, data.frames))
     result.sync, result.line = sync, line
     result.sources["sync"] = _sync_source(sync)
     return result
 
 
+def _light_step_sync(data: SessionData, sync: SyncResult, has_led: bool, homography: np.ndarray | None,
+                     result: RigCalibration) -> tuple[SyncResult, LineTimeResult | None]:
+    """Offset and drift (and line time) from every light step, with the markers both cameras stamped
+    in the same fit; an alignment outside a host-time marker's bound is refused (`calib.markers`)."""
+    stamped = [m for m in data.markers if m.stamped]
+    anchors = (np.array([m.event_us for m in stamped]), np.array([m.rs_us for m in stamped])) if stamped else None
+    try:
+        steps_sync, line = sync_from_light_steps(data.frames, data.cd, sync, fit_line_time=has_led,
+                                                 homography_event_to_rs=homography, anchors=anchors)
+    except CalibrationError as error:
+        result.warnings.append(f"no light-step sync ({error}); the clock is from {sync.method} only")
+        return sync, None
+    outside = [m["label"] for m in marker_report(steps_sync, data.markers, data.frames)
+               if m.get("within_bound") is False]
+    if outside:
+        result.warnings.append(f"light-step sync refused: it puts the sync-box marker(s) {', '.join(outside)} outside "
+                               f"their host-clock bound; the clock is from {sync.method} only")
+        return sync, None
+    if line is not None:
+        result.sources["line_time"] = f"light steps: {line.edges_used} band edges against event bursts"
+    return steps_sync, line
+
+
 def _sync_source(sync: SyncResult) -> str:
+    return _method_source(sync) + _markers_source(sync.markers)
+
+
+def _method_source(sync: SyncResult) -> str:
     if sync.method == SyncMethod.TRIGGERS:
         return f"trigger edges: {sync.pairs} frames paired, residual RMS {sync.residual_rms_us:.2f} us"
     if sync.method == SyncMethod.LIGHT_STEPS:
+        markers = f", {sync.steps['markers']} sync-box markers" if sync.steps.get("markers") else ""
         return (f"light steps: {sync.pairs} paired ({sync.steps.get('board', 0)} board blinks, "
-                f"{sync.steps.get('led', 0)} LED edges), residual RMS {sync.residual_rms_us:.2f} us, offset and drift")
+                f"{sync.steps.get('led', 0)} LED edges{markers}), residual RMS {sync.residual_rms_us:.2f} us, "
+                "offset and drift")
+    if sync.method == SyncMethod.MARKERS:
+        what = "offset and drift" if sync.pairs >= 2 and sync.scale != 1.0 else "offset only (drift taken as zero)"
+        return (f"sync-box markers both cameras stamped: {sync.pairs}, residual RMS {sync.residual_rms_us:.2f} us, "
+                f"{what}")
     folded = ", LED row-0 offset folded in" if sync.row0_folded else ""
     return f"{sync.method}: {sync.pairs} pairs, offset only (drift taken as zero){folded}"
+
+
+def _markers_source(report: list[dict]) -> str:
+    """The markers against the final clock: residuals of stamped ones, bound checks of host-time ones."""
+    parts = []
+    for m in report:
+        if "residual_us" in m:
+            parts.append(f"{m['label']} {m['residual_us']:+.1f} us")
+        elif "within_bound" in m:
+            width_ms = (m["rs_bound_us"][1] - m["rs_bound_us"][0]) / 1e3
+            parts.append(f"{m['label']} {'within' if m['within_bound'] else 'OUTSIDE'} its {width_ms:.0f} ms "
+                         "host-clock bound (event side only)")
+        else:
+            parts.append(f"{m['label']}: {m.get('status', 'unused')}")
+    return f"; sync-box markers: {', '.join(parts)}" if parts else ""
 
 
 def existing_calibration(out: str | os.PathLike, data: SessionData) -> Calibration | None:

@@ -41,6 +41,8 @@ _MIN_DRIFT_SPAN_US = 500_000.0  # steps spread over this long give the drift
 _MIN_PAIRS, _MAX_RMS_US = 6, 100.0  # fewer pairs, or a wider spread, is a wrong pairing (a step is a few us)
 _LED_RUN = 8  # an LED's bursts come in runs at least this long
 _FAST_BURSTS_S = 0.05  # same-polarity bursts closer than this are an LED's; a blinking monitor is slower
+_ANCHOR_WEIGHT = 5.0  # a sync-box marker's pair against a light step's, in the fit
+_ANCHOR_AGREE_US = 20.0  # a marker further off the light steps' fit than this (and 4 sigma) is not used
 
 
 @dataclass
@@ -206,22 +208,27 @@ def event_step_times(cd: np.ndarray, steps: RSSteps, predicted_us: np.ndarray, *
 
 
 def fit_light_steps(steps: RSSteps, event_us: np.ndarray, line_time_us: float, *, fit_line_time: bool,
-                    fit_drift: bool = True, rounds: int = 4) -> tuple[float, float, float, np.ndarray]:
+                    fit_drift: bool = True, rounds: int = 4,
+                    anchors: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[float, float, float, np.ndarray]:
     """Least squares t_rs = scale * t_event + offset with t_rs = base + L * row: (scale, offset, L, kept).
 
     Pairs off the line by more than 4 robust standard deviations (at least 5 us) are dropped and the
-    fit repeated.
+    fit repeated. `anchors`: exact (event us, RS us) pairs (sync-box markers both cameras stamped),
+    in every round, weighted by `_ANCHOR_WEIGHT` (a stamp is good to a microsecond, a step to a few).
     """
     kept = np.isfinite(event_us)
     if kept.sum() < 4:
         raise CalibrationError(f"only {int(kept.sum())} light steps seen by both cameras; at least 4 are needed")
     ref = float(np.median(event_us[kept]))
     scale, offset, line = 1.0, 0.0, line_time_us
+    a_ev, a_rs = (np.zeros(0), np.zeros(0)) if anchors is None else (np.asarray(anchors[0]), np.asarray(anchors[1]))
     for _ in range(rounds):
-        e, b, r = event_us[kept] - ref, steps.base_us[kept], steps.row[kept]
+        e = np.r_[event_us[kept], a_ev] - ref
+        b, r = np.r_[steps.base_us[kept], a_rs], np.r_[steps.row[kept], np.zeros(len(a_ev))]
+        w = np.r_[np.ones(int(kept.sum())), np.full(len(a_ev), _ANCHOR_WEIGHT)]
         columns = [np.ones_like(e)] + ([e] if fit_drift else []) + ([-r] if fit_line_time else [])
         target = b + (0.0 if fit_line_time else line * r) - (0.0 if fit_drift else e)
-        solution = np.linalg.lstsq(np.stack(columns, axis=1), target, rcond=None)[0]
+        solution = np.linalg.lstsq(np.stack(columns, axis=1) * w[:, None], target * w, rcond=None)[0]
         offset = float(solution[0])
         scale = float(solution[1]) if fit_drift else 1.0
         line = float(solution[-1]) if fit_line_time else line_time_us
@@ -234,9 +241,24 @@ def fit_light_steps(steps: RSSteps, event_us: np.ndarray, line_time_us: float, *
     return scale, offset - scale * ref, line, kept
 
 
+def _agreeing_anchors(anchors: tuple[np.ndarray, np.ndarray] | None, clock, rms_us: float,
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The anchor pairs within 4 residual RMS (at least `_ANCHOR_AGREE_US`) of the light steps' clock.
+
+    A marker far off is not forced on the steps: its camera's timestamps then mean another moment
+    than the frames' (reported with its residual by `calib.markers.marker_report`).
+    """
+    if anchors is None or not len(anchors[0]):
+        return np.zeros(0), np.zeros(0)
+    ev, rs = np.asarray(anchors[0], np.float64), np.asarray(anchors[1], np.float64)
+    agree = np.abs(rs - clock.rs_us(ev)) <= max(4 * rms_us, _ANCHOR_AGREE_US)
+    return ev[agree], rs[agree]
+
+
 def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, line_time_us: float | None = None,
                           fit_line_time: bool = True, homography_event_to_rs: np.ndarray | None = None,
-                          window_us: float = 1500.0) -> tuple[SyncResult, LineTimeResult | None]:
+                          window_us: float = 1500.0, anchors: tuple[np.ndarray, np.ndarray] | None = None,
+                          ) -> tuple[SyncResult, LineTimeResult | None]:
     """Offset and drift (and with `fit_line_time` the line time) from every light step in a session.
 
     Args:
@@ -244,6 +266,8 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
         coarse: a sync good to well under `window_us` (the LED bands against their bursts, about 0.2 ms);
             an LED's steps of one polarity repeat every period, so the window must stay under half of it.
         line_time_us: the line time to start from (default: the one the frames report).
+        anchors: (event us, RS us) of sync-box markers both cameras stamped; those that agree with
+            the steps join the final fit.
     Returns:
         The sync (method `light steps`, residuals per pair) and, with `fit_line_time` and band edges
         over at least a quarter of the rows, the line time (else None).
@@ -287,6 +311,15 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
         window = np.minimum(window, 500.0)
     residual = (steps.base_us + line * steps.row - clock.rs_us(events))[kept]
     rms = float(np.sqrt(np.mean(residual**2)))
+    used = _agreeing_anchors(anchors, clock, rms)
+    if len(used[0]):  # the markers both cameras stamped, in the same fit (they pin offset and drift)
+        span = np.ptp(np.r_[events[kept], used[0]])
+        scale, offset, line, kept = fit_light_steps(steps, np.where(kept, events, np.nan), line,
+                                                    fit_line_time=fitting_line, fit_drift=span >= _MIN_DRIFT_SPAN_US,
+                                                    rounds=1, anchors=used)
+        clock = SyncResult(scale, offset, SyncMethod.LIGHT_STEPS).clock
+        residual = (steps.base_us + line * steps.row - clock.rs_us(events))[kept]
+        rms = float(np.sqrt(np.mean(residual**2)))
     if kept.sum() < _MIN_PAIRS or rms > _MAX_RMS_US:
         raise CalibrationError(f"light steps in the frames and bursts in the events do not line up ({int(kept.sum())} "
                                f"pairs, residual RMS {rms:.0f} us)")
@@ -294,7 +327,7 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
     sync = SyncResult(scale=scale, offset_us=offset, method=SyncMethod.LIGHT_STEPS, pairs=int(kept.sum()),
                       residual_rms_us=rms, residuals_us=residual.tolist(),
                       residual_times_us=events[kept].tolist(),
-                      steps={"board": int((~led).sum()), "led": int(led.sum()),
+                      steps={"board": int((~led).sum()), "led": int(led.sum()), "markers": len(used[0]),
                              "unpaired": int(len(steps) - kept.sum())})
     if not fitting_line:
         return sync, None

@@ -30,6 +30,7 @@ class SyncMethod(StrEnum):
     """How a clock model was found (a StrEnum: it prints and stores as its value)."""
 
     TRIGGERS = "triggers"  # ExposureActive edges in the event stream: under 1 us
+    MARKERS = "sync markers"  # sync-box pulses both cameras stamped: a few us (offset and, with two, drift)
     LIGHT_STEPS = "light steps"  # every board blink and LED edge, offset and drift: tens of us
     BANDS = "bands"  # LED bands against event bursts around the host clock, offset only: about 0.2 ms
     CONTENT_PER_PIXEL = "content-per-pixel"  # frame change against events through the homography: ms
@@ -54,8 +55,10 @@ class SyncResult:
     residual_times_us: list[float] = field(default_factory=list)
     # Without a trigger wire, the LED fit's row-0 offset moved into the clock (`fold_row0_offset`).
     row0_folded: bool = False
-    # Light steps paired, by source ("board", "led"), for the report.
+    # Light steps paired, by source ("board", "led", "markers"), for the report.
     steps: dict[str, int] = field(default_factory=dict)
+    # Sync-box markers against this clock (`calib.markers.marker_report`): residual or host-clock bound.
+    markers: list[dict] = field(default_factory=list)
 
     @property
     def clock(self) -> EventToRSClock:

@@ -52,5 +52,9 @@ def simulate_session(out: str | os.PathLike, config: SimConfig, duration_s: floa
     writer.add_metadata("truth", {"note": "ground truth of a simulated rig", **rig.truth(),
                                   "sim_config": config.to_dict(), "truth_per_frame": truth_per_frame})
     truth = truth_images(rig, duration_s, truth_per_frame) if truth_per_frame > 0 else None
+    # The sync box's markers, on the topic and clocks the recorder stores them with (/sync/markers:
+    # host time of the command, the RS camera's stamp where it gives one); their edges are in the events.
+    for marker in rig.sync_box_markers(duration_s):
+        writer.write_marker(marker["label"], marker["host_time_ns"], marker["rs_time_ns"])
     with frames, events:
         return record(writer, frames, events, truth=truth, stop=stop, progress=progress)

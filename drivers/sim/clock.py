@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ClockModel", "EventToRSClock", "SyncConfig", "trigger_edges"]
+__all__ = ["ClockModel", "EventToRSClock", "SyncBoxTiming", "SyncConfig", "sync_box_pulses", "trigger_edges"]
 
 
 @dataclass(frozen=True)
@@ -99,6 +99,10 @@ class SyncConfig:
         jitter_us: standard deviation of edge timing noise.
         drop_trigger_prob: chance that a frame's pair of edges is missing.
         drop_frame_prob: chance that a frame is lost on its way to the host (it was still exposed).
+        sync_box: a USB sync box pulsing the trigger inputs at the start and the end of the session
+            (`SyncBoxTiming`): "both" (the event camera's Trigger In and the RS camera's line input,
+            each stamping the edge on its own clock), "events" (only the event camera stamps it; the
+            host time of the command is all the RS side has) or "off".
     """
 
     enabled: bool = True
@@ -107,10 +111,29 @@ class SyncConfig:
     jitter_us: float = 1.0
     drop_trigger_prob: float = 0.0
     drop_frame_prob: float = 0.0
+    sync_box: str = "off"
 
     def __post_init__(self) -> None:
         if self.exposure_active not in ("first_row", "all_rows"):
             raise ValueError(f"SyncConfig: exposure_active must be first_row or all_rows, not {self.exposure_active!r}")
+        if self.sync_box not in ("off", "both", "events"):
+            raise ValueError(f"SyncConfig: sync_box must be off, both or events, not {self.sync_box!r}")
+
+
+@dataclass(frozen=True)
+class SyncBoxTiming:
+    """How the simulated sync box (an MCP2221A on USB full speed) pulses, measured from the session's ends.
+
+    The host stamps a pulse just before its HID report goes out; the pin moves when the chip gets
+    it, on the next 1 ms USB frame or later: `usb_latency_us` (uniform), which only the markers'
+    host times suffer. Each camera stamps the edge itself, to `stamp_jitter_us`.
+    """
+
+    start_s: float = 0.2  # after the session's start
+    stop_s: float = 0.2  # before its end
+    width_s: float = 0.005
+    usb_latency_us: tuple[float, float] = (300.0, 2500.0)
+    stamp_jitter_us: float = 1.0
 
 
 def trigger_edges(start_tau: np.ndarray, end_tau: np.ndarray, clock: ClockModel, sync: SyncConfig,
@@ -123,3 +146,22 @@ def trigger_edges(start_tau: np.ndarray, end_tau: np.ndarray, clock: ClockModel,
     dropped = rng.random(n) < sync.drop_trigger_prob
     edges[dropped] = -1
     return edges
+
+
+def sync_box_pulses(duration_s: float, clock: ClockModel, sync: SyncConfig, rng: np.random.Generator,
+                    timing: SyncBoxTiming = SyncBoxTiming()) -> list[dict]:
+    """The sync box's start and stop pulses as the session stores them (label, host_time_ns, rs_time_ns:
+    0 unless the RS camera stamps them) and as the event camera sees them (rise_us, fall_us, event clock)."""
+    if sync.sync_box == "off":
+        return []
+    out = []
+    pulses = [("start", timing.start_s)] + ([("stop", duration_s - timing.stop_s)]
+                                            if duration_s - timing.stop_s > timing.start_s + timing.width_s else [])
+    for label, tau_command in pulses:
+        tau = tau_command + rng.uniform(*timing.usb_latency_us) * 1e-6  # when the pin moves
+        rs_ns = clock.rs_ns(tau) + round(rng.normal(0, timing.stamp_jitter_us) * 1000)
+        rise, fall = clock.ev_us(np.array([tau, tau + timing.width_s])) + rng.normal(0, timing.stamp_jitter_us, 2)
+        out.append({"label": label, "host_time_ns": clock.host_ns(tau_command) - clock.host_latency_ns,
+                    "rs_time_ns": int(rs_ns) if sync.sync_box == "both" else 0,
+                    "rise_us": int(np.floor(rise)), "fall_us": int(np.floor(fall))})
+    return out

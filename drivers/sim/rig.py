@@ -17,7 +17,7 @@ import numpy as np
 
 from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE
 from drivers.interface import Backend, DeviceInfo, EventEncoding, EventPacket, ReadoutDirection, RSFrame
-from drivers.sim.clock import ClockModel, SyncConfig, trigger_edges
+from drivers.sim.clock import ClockModel, SyncConfig, sync_box_pulses, trigger_edges
 from drivers.sim.event_camera import EventCameraConfig, EventSimulator, beam_splitter_homography
 from drivers.sim.rs_camera import RSCameraConfig, render_rs_image, to_sensor_counts
 from drivers.sim.scene import Scene
@@ -164,6 +164,11 @@ class SimRig:
         return trigger_edges(start, start + span_ns * 1e-9, self.config.clock, sync,
                              np.random.default_rng([self.config.seed, 2]))
 
+    def sync_box_markers(self, duration_s: float) -> list[dict]:
+        """The sync box's pulses (`drivers.sim.clock.sync_box_pulses`; [] without a box)."""
+        return sync_box_pulses(duration_s, self.config.clock, self.config.sync,
+                               np.random.default_rng([self.config.seed, 6]))
+
     # --- truth --------------------------------------------------------------------------------
     def gs_image(self, rs_time_ns: int) -> np.ndarray:
         """Sharp global-shutter truth (float32 linear intensity) at a time on the RS clock, in RS pixels."""
@@ -206,7 +211,7 @@ class SimRig:
         sim = EventSimulator(self.scene, ev, self.rs_from_event, seed=[self.config.seed, 4])
         encoder = StreamEncoder("EVT3", width=ev.width, height=ev.height)
         edges = self.trigger_edges(self.frame_count(duration_s) + 1) if self.config.sync.enabled else None
-        triggers = _trigger_array(edges, self.config.sync.channel)
+        triggers = _trigger_array(edges, self.config.sync.channel, self.sync_box_markers(duration_s))
         start_us = int(np.floor(clock.ev_us(0.0)))
         end_us = int(np.floor(clock.ev_us(duration_s)))
         rng = np.random.default_rng([self.config.seed, 5])
@@ -226,9 +231,10 @@ class SimRig:
                               encoding=EventEncoding.EVT3)
 
 
-def _trigger_array(edges: np.ndarray | None, channel: int) -> np.ndarray:
-    if edges is None:
-        return np.zeros(0, TRIGGER_DTYPE)
+def _trigger_array(edges: np.ndarray | None, channel: int, pulses: list[dict] = ()) -> np.ndarray:
+    """Trigger In events: ExposureActive edges (where wired) and the sync box's pulses, in time order."""
+    boxed = np.array([[p["rise_us"], p["fall_us"]] for p in pulses], np.int64).reshape(-1, 2)
+    edges = boxed if edges is None else np.concatenate([edges, boxed])
     kept = edges[edges[:, 0] >= 0]
     out = np.zeros(2 * len(kept), TRIGGER_DTYPE)
     out["t"] = kept.reshape(-1)
