@@ -40,7 +40,6 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-SIZES = {"small": (8, 3), "medium": (12, 3), "large": (20, 3)}  # (width, depth)
 STAGE_SHARES = (0.35, 0.35, 0.18, 0.12)  # flow, synthesis, refine, joint
 CPU_LIMIT_MS = 1000.0  # the bundled model's CPU cost at 640x360, 8 targets, 2 threads
 
@@ -206,6 +205,7 @@ def main() -> None:
 
     from inference.errors import DataError
     from inference.export import export_checkpoint
+    from inference.network import MODEL_SIZES
     from inference.train import TrainConfig, load_samples, train
 
     budget = BUDGETS[args.budget]
@@ -228,7 +228,7 @@ def main() -> None:
         raise SystemExit(f"train_photo_model: {error}") from None
     results, samples = {}, None
     for size in sizes:
-        width, depth = SIZES[size]
+        width, depth = MODEL_SIZES[size].width, MODEL_SIZES[size].depth
         run = args.out / f"run-{size}"
         plan_file = run / "plan.json"  # fixed at the first start, so a resumed run keeps its steps
         if plan_file.exists():

@@ -30,7 +30,7 @@ from torch import nn
 
 from inference.layers import ChannelAttention, ConvLSTMCell, UNet, backward_warp
 
-__all__ = ["MODEL_FORMAT", "EvUnroll", "EvUnrollConfig"]
+__all__ = ["MODEL_FORMAT", "MODEL_SIZES", "EvUnroll", "EvUnrollConfig"]
 
 _LOG_EPS = 1.0 / 255.0
 # The calling convention of prepare / at_time; `Unroller` refuses exports of another version.
@@ -49,6 +49,16 @@ class EvUnrollConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+# The family of sizes that training and the model cards name. A new size is one entry here. `small` is
+# the CPU size bundled today (0.62 M parameters, ~0.3 s per GS frame at 640x360 on 2 cores); `large`
+# (3.8 M) is the GPU-trained one, bundled only when it beats `small` within the 1 s CPU budget.
+MODEL_SIZES = {
+    "small": EvUnrollConfig(width=8, depth=3),
+    "medium": EvUnrollConfig(width=12, depth=3),
+    "large": EvUnrollConfig(width=20, depth=3),
+}
 
 
 class EvUnroll(nn.Module):

@@ -14,6 +14,18 @@ from inference.evaluate import psnr
 from inference.unroller import BUNDLED_MODEL
 
 
+def test_the_bundled_model_is_a_named_size_within_the_cpu_budget():
+    from inference.network import MODEL_SIZES, EvUnroll
+
+    card = json.loads(BUNDLED_MODEL.with_suffix(".card.json").read_text())
+    net = card["architecture"]
+    sizes = {name: (c.width, c.depth) for name, c in MODEL_SIZES.items()}
+    assert (net["width"], net["depth"]) in sizes.values()
+    assert card["evaluation"]["ms_per_gs_frame_cpu"] <= 1000.0  # the bundling rule (2 cores, 640x360)
+    parameters = {name: sum(p.numel() for p in EvUnroll(c).parameters()) for name, c in MODEL_SIZES.items()}
+    assert parameters["small"] < 1e6 < 2e6 < parameters["large"] < 6e6  # a CPU size and one of a few million
+
+
 def test_card_describes_the_bundled_file():
     card = json.loads(BUNDLED_MODEL.with_suffix(".card.json").read_text())
     assert card["sha256"] == hashlib.sha256(BUNDLED_MODEL.read_bytes()).hexdigest()
