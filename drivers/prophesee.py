@@ -24,6 +24,7 @@ import os
 import shutil
 import tempfile
 import time
+import traceback
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -181,6 +182,22 @@ class PropheseeEventSource(Backend):
                                live=True)
 
     def open(self) -> None:
+        """Open the camera and set it up; on any failure the device is released before the error is raised."""
+        device = self._open_device()
+        try:
+            self.info, self._stream = self._set_up(device)
+        except BaseException as error:
+            # The HAL frees a device when no Python object refers to it, and the error's traceback
+            # holds the set-up's locals (the device and its facilities): clear them, drop ours.
+            traceback.clear_frames(error.__traceback__)
+            del device
+            if isinstance(error, RuntimeError):  # a HalException the set-up did not expect
+                raise DeviceError(f"Prophesee camera set-up failed: {first_line(error)}") from None
+            raise
+        self._device = device
+        super().open()
+
+    def _open_device(self):  # noqa: ANN202 - a metavision_hal.Device
         try:
             device = self._hal.DeviceDiscovery.open(self.serial or "")
         except RuntimeError as error:  # the HAL raises when a camera is there but cannot be opened (busy)
@@ -189,6 +206,10 @@ class PropheseeEventSource(Backend):
             boards = _usb_summary()
             raise DeviceError(f"no Prophesee camera{' with serial ' + self.serial if self.serial else ''} could "
                               f"be opened{'; found on USB: ' + boards if boards else ''}")
+        return device
+
+    def _set_up(self, device) -> tuple[DeviceInfo, object]:
+        """Trigger In, biases and ERC set on an open device; its DeviceInfo and events stream."""
         trigger = device.get_i_trigger_in()
         if trigger is None:
             raise DeviceError("this Prophesee camera has no Trigger In: time sync needs it")
@@ -199,12 +220,10 @@ class PropheseeEventSource(Backend):
             extra["erc_rate"] = str(_set_erc(device, int(self.options.erc_rate)))
         geometry = device.get_i_geometry()
         hw = device.get_i_hw_identification()
-        encoding = _stream_encoding(hw)
-        self._device, self._stream = device, device.get_i_events_stream()
-        self.info = DeviceInfo(model=_model_name(hw), serial=str(hw.get_serial()), width=int(geometry.get_width()),
-                               height=int(geometry.get_height()), backend="prophesee", live=True, encoding=encoding,
-                               extra={**extra, **_system_info(hw)})
-        super().open()
+        info = DeviceInfo(model=_model_name(hw), serial=str(hw.get_serial()), width=int(geometry.get_width()),
+                          height=int(geometry.get_height()), backend="prophesee", live=True,
+                          encoding=_stream_encoding(hw), extra={**extra, **_system_info(hw)})
+        return info, device.get_i_events_stream()
 
     def packets(self) -> Iterator[EventPacket]:
         self._start_pass("packets")

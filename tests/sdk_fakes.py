@@ -18,9 +18,11 @@ LUCID's arena_api 2.0.x; cython-hidapi and the MCP2221A datasheet; pyusb's usb.u
 from __future__ import annotations
 
 import ctypes
+import gc
 import os
 import time
 import types
+import weakref
 
 import numpy as np
 import pytest
@@ -82,7 +84,11 @@ class _OfstreamLog:
 class FakeHal(types.ModuleType):
     """`metavision_hal` of one OpenEB version, streaming `payload` in `chunk`-byte buffers.
 
-    `silent`: the camera opens but never delivers a buffer.
+    `silent`: the camera opens but never delivers a buffer. `trigger_in`: "ok", "refuse" (enable()
+    returns False), "raise" (enable() raises the HalException, a RuntimeError) or "absent" (no facility).
+    A device is released as the bindings release it (a shared_ptr): when no Python object refers to it
+    any more, its facilities included (bound with reference_internal, they keep it alive);
+    `open_devices()` counts those not released yet.
     """
 
     class I_TriggerIn:  # noqa: N801 - the HAL's own name
@@ -91,7 +97,7 @@ class FakeHal(types.ModuleType):
 
     def __init__(self, version: str, payload: bytes = b"", *, chunk: int = 65536, encoding: str = "EVT3",
                  width: int = 1280, height: int = 720, serial: str = "00ca0009", silent: bool = False,
-                 erc_range: tuple[int, int] = (0, 1_000_000_000)) -> None:
+                 erc_range: tuple[int, int] = (0, 1_000_000_000), trigger_in: str = "ok") -> None:
         super().__init__("metavision_hal")
         assert version in OPENEB_VERSIONS, version
         self.version, self.payload, self.chunk, self.encoding = version, payload, chunk, encoding
@@ -101,9 +107,20 @@ class FakeHal(types.ModuleType):
         self.wait_calls = 0
         self.stream = _Stream(self)
         self.DeviceDiscovery = types.SimpleNamespace(open=self._open)
+        assert trigger_in in ("ok", "refuse", "raise", "absent"), trigger_in
+        self.trigger_in, self._devices = trigger_in, []
 
     def _open(self, serial: str):  # noqa: ANN202
-        return _Device(self) if serial in ("", self.serial) else None
+        if serial not in ("", self.serial):
+            return None
+        device = _Device(self)
+        self._devices.append(weakref.ref(device))
+        return device
+
+    def open_devices(self) -> int:
+        """Devices opened and not released yet (nothing refers to a released one)."""
+        gc.collect()
+        return sum(1 for ref in self._devices if ref() is not None)
 
 
 class _Stream:
@@ -222,13 +239,27 @@ class _Device:
         self.hal = hal
 
     def get_i_trigger_in(self):  # noqa: ANN201
-        return types.SimpleNamespace(enable=lambda ch: self.hal.enabled.append(ch) or True)
+        if self.hal.trigger_in == "absent":
+            return None
+        return types.SimpleNamespace(enable=self._enable_trigger)
+
+    def _enable_trigger(self, channel: int) -> bool:
+        if self.hal.trigger_in == "raise":
+            raise RuntimeError("HalException: Trigger In channel cannot be enabled\n(error code 0x1f)")
+        if self.hal.trigger_in == "refuse":
+            return False
+        self.hal.enabled.append(channel)
+        return True
 
     def get_i_ll_biases(self) -> _Biases:
-        return _Biases(self.hal)
+        return self._facility(_Biases(self.hal))
 
     def get_i_erc_module(self) -> _Erc:
-        return _Erc(self.hal)
+        return self._facility(_Erc(self.hal))
+
+    def _facility(self, facility):  # noqa: ANN001, ANN202
+        facility.device = self  # reference_internal: a facility keeps its device alive
+        return facility
 
     def get_i_geometry(self):  # noqa: ANN201
         return types.SimpleNamespace(get_width=lambda: self.hal.width, get_height=lambda: self.hal.height)
