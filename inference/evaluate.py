@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,7 @@ from skimage.metrics import structural_similarity
 from inference.dataset import PHOTO_TARGET_ROWS, motion_of, split_configs, write_split
 from inference.errors import DataError
 from inference.physics import physics_unroll
+from inference.progress import Tracker, set_quiet
 from inference.representations import RSTiming
 from inference.scoring import psnr
 from inference.train import load_samples
@@ -60,12 +62,16 @@ def _mean_table(frames: list[dict]) -> dict:
     return table
 
 
-def score_frames(unroller: Unroller, samples, tags=None) -> list[dict]:
+def score_frames(unroller: Unroller, samples, tags=None, *,
+                 progress: Callable[[int, int], None] | None = None) -> list[dict]:
     """One record per GS frame: {method: {"psnr", "ssim"}, "sample": i, "target": k, "tags": ...}.
 
     `tags[i]` (optional) is a list of labels for sample i (its motion, say) that the record carries.
+    `progress(done, total)`: samples scored, before the first and after each.
     """
     records = []
+    if progress:
+        progress(0, len(samples))
     for i, sample in enumerate(samples):
         physics = physics_unroll(sample.rs, sample.events, sample.timing, sample.targets_us,
                                  contrast=sample.contrast)
@@ -79,6 +85,8 @@ def score_frames(unroller: Unroller, samples, tags=None) -> list[dict]:
                 record[method] = {"psnr": psnr(image, truth),
                                   "ssim": float(structural_similarity(image, truth, data_range=1.0))}
             records.append(record)
+        if progress:
+            progress(i + 1, len(samples))
     return records
 
 
@@ -155,12 +163,13 @@ def held_out(folder: Path, split: str, *, samples: int | None = None, textures: 
     return load_samples(folder)
 
 
-def evaluate_sets(unroller: Unroller, data: Path, *, sizes: dict[str, int] | None = None, log=print) -> dict:
+def evaluate_sets(unroller: Unroller, data: Path, *, sizes: dict[str, int] | None = None, log=print,
+                  progress: Callable[[int, int, str], None] | None = None) -> dict:
     """{"sets": {name: evaluate_samples table}, "subsets": {name: subset_table}} over every held-out set.
 
     The photograph sets are skipped, with a line saying why, where no photographs are installed.
     `sizes` overrides the number of samples per set (for a quick look, 0 to leave a set out; the card
-    uses the defaults).
+    uses the defaults). `progress(done, total, name)`: samples of set `name` scored.
     """
     sizes = sizes or {}
     plans = [(name, name, HELD_OUT[name], "builtin") for name in HELD_OUT]
@@ -175,7 +184,8 @@ def evaluate_sets(unroller: Unroller, data: Path, *, sizes: dict[str, int] | Non
         except DataError as error:
             log(f"{name}: skipped ({error})")
             continue
-        records = score_frames(unroller, samples, split_motions(split, len(samples), photos=textures == "photos"))
+        records = score_frames(unroller, samples, split_motions(split, len(samples), photos=textures == "photos"),
+                               progress=progress and (lambda done, total, name=name: progress(done, total, name)))
         sets[name] = _mean_table(records)
         subsets[name] = subset_table(records, rows=PHOTO_TARGET_ROWS if textures == "photos" else None)
     return {"sets": sets, "subsets": subsets}
@@ -251,12 +261,15 @@ def main() -> None:
     parser.add_argument("--no-card", action="store_true", help="print only; leave the model card alone")
     parser.add_argument("--samples", type=int, help="score only the first N samples of each set (a quick look; "
                         "implies --no-card)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars (also RIG_QUIET=1)")
     args = parser.parse_args()
+    set_quiet(args.quiet)
     unroller = Unroller.load(args.model)
     sizes = {name: args.samples for name in (*HELD_OUT, *PHOTO_HELD_OUT)} if args.samples else None
     # A quick look writes its smaller sets apart, so the full sets are never cut short by one.
     data = args.data / f"first-{args.samples}" if args.samples else args.data
-    scored = evaluate_sets(unroller, data, sizes=sizes)
+    with Tracker("scoring", unit="sample") as bar:
+        scored = evaluate_sets(unroller, data, sizes=sizes, log=bar.write, progress=bar)
     sets = scored["sets"]
     evaluation = {**scored, "ms_per_gs_frame_cpu": round(time_per_frame(unroller), 1), "targets_per_rs_frame": 8,
                   "threads": torch.get_num_threads()}

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +22,7 @@ import torch
 from inference.dataset import Sample, crop_sample
 from inference.features import as_tensor, network_inputs
 from inference.network import EvUnroll, EvUnrollConfig
+from inference.progress import Tracker, set_quiet
 from inference.representations import RSTiming
 
 __all__ = ["STAGES", "TrainConfig", "load_samples", "make_batch", "sample_tensors", "train"]
@@ -124,10 +126,12 @@ def stage_loss(model: EvUnroll, stage: str, batch: tuple[torch.Tensor, ...]) -> 
 
 
 def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=print,  # noqa: B008
-          init: Path | None = None) -> Path:
+          init: Path | None = None, progress: Callable[[int, int], None] | None = None) -> Path:
     """Run (or resume) the staged training; returns the checkpoint path.
 
     `init`: start from another run's weights (fine-tuning on new data); ignored when resuming.
+    `progress(done, total)`: steps over all stages, once before the first step (a resumed run's
+    done so far) and after every step.
     """
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint.pt"
@@ -145,6 +149,13 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
     samples = load_samples(data)
     state["samples"] = len(samples)
     started = time.perf_counter() - state.get("seconds", 0.0)  # wall time accumulates across resumes
+    total_steps = sum(config.steps_per_stage)
+
+    def done_steps() -> int:
+        return sum(config.steps_per_stage[:state["stage"]]) + state["step"]
+
+    if progress:
+        progress(done_steps(), total_steps)
     while state["stage"] < len(STAGES):
         stage = STAGES[state["stage"]]
         names = _TRAINS[stage]
@@ -169,6 +180,8 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
             state["step"] += 1
             state["seconds"] = time.perf_counter() - started
             state["history"].append([stage, state["step"], float(loss.detach())])
+            if progress:
+                progress(done_steps(), total_steps)
             if state["step"] % config.checkpoint_every == 0 or state["step"] == steps:
                 _save(checkpoint, model, optimiser, state, config)
                 log(f"{stage} step {state['step']}/{steps} loss {float(loss.detach()):.4f}")
@@ -249,11 +262,14 @@ def main() -> None:
     parser.add_argument("--depth", type=int, default=TrainConfig.depth)
     parser.add_argument("--crop", type=int, default=TrainConfig.crop)
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar (also RIG_QUIET=1)")
     args = parser.parse_args()
     config = TrainConfig(width=args.width, batch=args.batch, seed=args.seed, lr=args.lr, depth=args.depth,
                          crop=args.crop, device=args.device,
                          **({"steps_per_stage": tuple(args.steps)} if args.steps else {}))
-    path = train(args.data, args.out, config, init=args.init)
+    set_quiet(args.quiet)
+    with Tracker("training", unit="step") as bar:
+        path = train(args.data, args.out, config, init=args.init, log=bar.write, progress=bar)
     print(json.dumps({"checkpoint": str(path)}))
 
 

@@ -16,7 +16,7 @@ import contextlib
 import csv
 import dataclasses
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import cv2
@@ -34,6 +34,8 @@ from rig.import_bag import EVENT_TYPES, IMAGE_TYPES, READOUT_TYPE, FrameTiming, 
 
 __all__ = ["frame_timing", "import_session"]
 
+# progress(done, total, what): items of `what` ("frames", "event packets") written; total None if not known.
+Progress = Callable[[int, int | None, str], None]
 _PACKET_BYTES = 1 << 16
 _CSV_COLUMNS = ("frame", "exposure_start_us", "exposure_us", "line_time_us")
 
@@ -142,6 +144,17 @@ def _event_packets(path: Path, topic: str | None = None) -> Iterator[EventPacket
         yield from _raw_or_dat_packets(path)
 
 
+def _event_total(path: Path, topic: str | None) -> int | None:
+    """About how many packets `_event_packets` yields, for the progress bar (None: not known)."""
+    if not path.exists():
+        return None  # `_event_packets` says so
+    if path.is_dir() or path.suffix.lower() in STORAGE_SUFFIXES:
+        with Bag(path) as bag:
+            found = bag.find_topic(EVENT_TYPES, topic, "event", "--events-topic")
+            return bag.topics()[found].count if found else None
+    return -(-path.stat().st_size // _PACKET_BYTES)  # RAW and DAT are cut into packets of that many bytes
+
+
 def _topic_list(bag: Bag) -> str:
     return ", ".join(f"{t.name} ({t.msgtype})" for t in bag.topics().values()) or "none"
 
@@ -174,11 +187,13 @@ def import_session(out: str | os.PathLike, *, events: str | os.PathLike | None =
                    frames: str | os.PathLike | None = None, frame_times: str | os.PathLike | None = None,
                    bag: str | os.PathLike | None = None, rs_topic: str | None = None,
                    events_topic: str | None = None, timing: FrameTiming | None = None,
-                   compression: str = "zstd") -> dict:
+                   compression: str = "zstd", progress: Progress | None = None) -> dict:
     """Write a session from an event recording, a directory of timed frames and/or a ROS 2 bag.
 
     `timing` times a bag's frames (`frame_timing`); with a bag, `frame_times` is left to it.
-    Nothing is left at `out` when anything fails. Returns counts.
+    `progress(done, total, what)` is called as items are written: what is "frames", then "event
+    packets"; total is None where it is not known ahead. Nothing is left at `out` when anything
+    fails. Returns counts.
     """
     if bag is not None and events is not None:
         raise CaptureImportError("give the events either in --bag or with --events, not both")
@@ -187,9 +202,12 @@ def import_session(out: str | os.PathLike, *, events: str | os.PathLike | None =
     if events is None and frames is None and bag is None:
         raise CaptureImportError("nothing to import: give --bag, or --events and/or --frames with --frame-times")
     out = Path(out)
+    totals: dict[str, int | None] = {"frames": None, "event packets": None}
     # Validate what can be validated before writing anything.
     if frames is not None:
-        _read_times(Path(frame_times))
+        totals["frames"] = len(_read_times(Path(frame_times)))
+    if events is not None:
+        totals["event packets"] = _event_total(Path(events), events_topic)
     with contextlib.ExitStack() as stack:
         frame_source: Iterator[RSFrame] | None = None
         packet_source: Iterator[EventPacket] | None = None
@@ -220,16 +238,19 @@ def import_session(out: str | os.PathLike, *, events: str | os.PathLike | None =
                                                  source=f"{readouts[0]} (rig export)")
                 timing.check(Path(bag))
                 frame_source = bag_frames(opened, image_topic, timing)
+                totals["frames"] = topics[image_topic].count
                 clocks += f"; frame times from {timing.source or 'header stamps (' + timing.stamp + ' of exposure)'}"
             if event_topic is not None:
                 packet_source = bag_packets(opened, event_topic)
+                totals["event packets"] = topics[event_topic].count
         return _write(out, frame_source, packet_source, compression, {
             "kind": "imported", "events_from": str(events or (bag if packet_source else "") or ""),
-            "frames_from": str(frames or (bag if frame_source else "") or ""), "clocks": clocks})
+            "frames_from": str(frames or (bag if frame_source else "") or ""), "clocks": clocks},
+            lambda what, done: progress and progress(done, totals[what], what))
 
 
 def _write(out: Path, frames: Iterator[RSFrame] | None, packets: Iterator[EventPacket] | None,
-           compression: str, rig_record: dict) -> dict:
+           compression: str, rig_record: dict, tell: Callable[[str, int], None]) -> dict:
     # Written beside the target and renamed at the end, so a failure leaves no file and an existing one intact.
     partial = out.with_name(out.name + ".partial")
     writer = SessionWriter(partial, compression=compression)
@@ -239,6 +260,7 @@ def _write(out: Path, frames: Iterator[RSFrame] | None, packets: Iterator[EventP
         for frame in frames or ():
             writer.write_frame(frame)
             counts["frames"] += 1
+            tell("frames", counts["frames"])
         decoder, last_us = None, 0
         for packet in packets or ():
             # Decoding gives the exact count and, for files without host times, a log time.
@@ -248,6 +270,7 @@ def _write(out: Path, frames: Iterator[RSFrame] | None, packets: Iterator[EventP
             counts["events"] += len(cd)
             writer.write_packet(packet, log_time_ns=packet.host_time_ns or last_us * 1000)
             counts["event_packets"] += 1
+            tell("event packets", counts["event_packets"])
         if counts["frames"] == 0 and counts["event_packets"] == 0:
             raise CaptureImportError(f"{rig_record['events_from'] or rig_record['frames_from']}: "
                                      "no frames and no event packets to import")

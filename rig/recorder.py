@@ -26,7 +26,7 @@ from drivers.evt3 import count_evt3_events
 from drivers.interface import EventPacket, EventSource, FrameSource, RSFrame
 from drivers.session.writer import COMPRESSIONS, SessionWriter
 
-__all__ = ["RecordingResult", "StreamStats", "record"]
+__all__ = ["RecordingResult", "RecordingStatus", "StreamStats", "record"]
 
 STALL_S = 2.0  # a stream silent this long is a gap in the session
 # Falling behind: a live queue this full (a second of the worst-case rig) makes the next chunks
@@ -87,6 +87,29 @@ class RecordingResult:
         if self.error:
             lines.append(f"recording stopped: {self.error}")
         return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class RecordingStatus:
+    """Where a recording stands, for a progress display; `str()` is a one-line status."""
+
+    elapsed_s: float
+    frames: int | None  # None: no frame stream
+    events: int | None  # None: no event stream
+    drops: tuple[int, ...]
+
+    @property
+    def events_per_s(self) -> float:
+        return (self.events or 0) / max(self.elapsed_s, 1e-9)
+
+    def postfix(self) -> str:
+        """What a bar shows beside its count: the event rate and the drops."""
+        parts = [] if self.events is None else [f"{self.events_per_s / 1e6:.2f} Mev/s"]
+        return ", ".join([*parts, "drops " + "/".join(map(str, self.drops))])
+
+    def __str__(self) -> str:
+        parts = [f"{self.elapsed_s:6.1f} s", *([] if self.frames is None else [f"{self.frames} frames"])]
+        return " | ".join([*parts, *self.postfix().split(", ")])
 
 
 class _Stream:
@@ -173,7 +196,7 @@ class _Degrader:
 
 def record(writer: SessionWriter, frames: FrameSource | None, events: EventSource | None, *,
            duration_s: float | None = None, truth: Iterator[tuple[np.ndarray, int, int]] | None = None,
-           stop: threading.Event | None = None, progress: Callable[[str], None] | None = None,
+           stop: threading.Event | None = None, progress: Callable[[RecordingStatus], None] | None = None,
            markers: Callable[[str], int | tuple[int, int] | None] | None = None, frame_queue: int = 80,
            packet_queue: int = 2000) -> RecordingResult:
     """Record until the sources end, `duration_s` of wall time passes, or `stop` is set.
@@ -182,7 +205,7 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
         writer: the open session; it is finished (summary written, file closed) before returning.
         frames, events: opened sources (either may be None).
         truth: simulated sessions: (gs_image, rs_time_ns, log_time_ns) to store as ground truth.
-        progress: called about twice a second with a one-line status.
+        progress: called about twice a second with a `RecordingStatus` (`str()` of it is one line).
         markers: called with "start" once the cameras stream and "stop" before they are stopped
             (a sync box pulses both trigger inputs there); the host time it returns (time.time_ns,
             the clock of frames and packets), or (host time, the RS camera's stamp of the pulse), is
@@ -240,7 +263,7 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
                 time.sleep(0.002)
             if progress and elapsed - last_progress >= 0.5:
                 last_progress = elapsed
-                progress(_progress_line(elapsed, by_name))
+                progress(_status(elapsed, by_name))
     except KeyboardInterrupt:
         stopped_by = "interrupt"
     except OSError as err:
@@ -369,13 +392,8 @@ def _drain(writer: SessionWriter, streams: list[_Stream]) -> None:
                 break
 
 
-def _progress_line(elapsed: float, streams: dict[str, _Stream]) -> str:
-    f = streams.get("frames")
-    e = streams.get("events")
-    parts = [f"{elapsed:6.1f} s"]
-    if f:
-        parts.append(f"{f.stats.items} frames")
-    if e:
-        parts.append(f"{e.stats.events / max(elapsed, 1e-9) / 1e6:.2f} Mev/s")
-    parts.append("drops " + "/".join(str(s.stats.dropped) for s in (f, e) if s))
-    return " | ".join(parts)
+def _status(elapsed: float, streams: dict[str, _Stream]) -> RecordingStatus:
+    f, e = streams.get("frames"), streams.get("events")
+    return RecordingStatus(elapsed_s=elapsed, frames=f.stats.items if f else None,
+                           events=e.stats.events if e else None,
+                           drops=tuple(s.stats.dropped for s in (f, e) if s))

@@ -96,25 +96,26 @@ def _out_dirs(out: Path, sessions: list[Path]) -> list[Path]:
     return [out / (stem if stems.count(stem) == 1 else f"{stem}-{k}") for k, stem in enumerate(stems)]
 
 
-def _runner(args: argparse.Namespace):
-    """The Ray runner when asked for and installed; else the in-process one (saying so when Ray was asked for)."""
+def _runner(args: argparse.Namespace, unroller):
+    """The Ray runner when asked for and installed; else the in-process one on `unroller` (saying so when Ray
+    was asked for)."""
     from inference.batch import InProcessRunner
-    from inference.ray_runner import RayOptions, RayRunner, ray_available
-    from inference.unroller import Unroller
+    from inference.ray_runner import RayOptions, RayRunner
 
-    if args.ray is not None and ray_available():
+    if unroller is None:
         return RayRunner(RayOptions(address=args.ray or None, workers=args.workers, model=args.model,
                                     gpus_per_worker=args.gpus_per_worker))
     if args.ray is not None:
         print("rig: ray is not installed (pip install 'hybrid-rig[ray]'): correcting in-process, one shard after "
               "another", file=sys.stderr)
-    return InProcessRunner(Unroller.load(args.model, device=args.device))
+    return InProcessRunner(unroller)
 
 
 def run(args: argparse.Namespace) -> int:
     from inference.batch import Job, correct_batch
     from inference.pipeline import RunSettings
     from inference.plan import TargetTimes, plan_correction
+    from inference.ray_runner import ray_available
     from inference.unroller import Unroller
     from rig import progress
 
@@ -122,10 +123,12 @@ def run(args: argparse.Namespace) -> int:
     settings = RunSettings(tile=args.tile or None, outputs=tuple(o.strip() for o in args.outputs.split(",")
                                                                 if o.strip()), video_fps=args.fps)
     pairs = session_list(args.sessions, args.calib)
-    Unroller.load(args.model)  # refuse a broken model before reading any session
+    on_ray = args.ray is not None and ray_available()
+    # Loaded once, before any session is read (a broken model is refused first); Ray workers load their own.
+    unroller = Unroller.load(args.model, device="cpu" if on_ray else args.device)
     plans = [plan_correction(session, calib, times=times, frames=args.frames) for session, calib in pairs]
     jobs = [Job(plan, out) for plan, out in zip(plans, _out_dirs(args.out, [s for s, _ in pairs]), strict=True)]
-    runner = _runner(args)
+    runner = _runner(args, None if on_ray else unroller)
     bar = progress.bar(sum(len(p.frames) for p in plans), unit="frame", desc="correcting")
     try:
         result = correct_batch(jobs, runner, settings, shard_frames=args.shard_frames, progress=bar.update)

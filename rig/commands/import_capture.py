@@ -37,6 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rig import progress
     from rig.commands.record import load_rig_config
     from rig.importer import frame_timing, import_session
 
@@ -49,10 +50,11 @@ def run(args: argparse.Namespace) -> int:
         timing = frame_timing(exposure_us=args.exposure_us, line_time_us=args.line_time_us,
                               frame_times=bag_csv, stamp=args.frame_stamp, bit_depth=args.bit_depth,
                               config=load_rig_config(args.config) if args.config else None)
-    counts = import_session(args.out, events=args.events, frames=args.frames,
-                            frame_times=None if args.bag is not None and bag_csv else args.frame_times, bag=args.bag,
-                            rs_topic=args.rs_topic, events_topic=args.events_topic, timing=timing,
-                            compression=args.compression)
+    with progress.Tracker("importing", unit="frame", units={"event packets": "packet"}) as bar:
+        counts = import_session(args.out, events=args.events, frames=args.frames,
+                                frame_times=None if args.bag is not None and bag_csv else args.frame_times,
+                                bag=args.bag, rs_topic=args.rs_topic, events_topic=args.events_topic, timing=timing,
+                                compression=args.compression, progress=bar)
     print(f"wrote {args.out}: {counts['frames']} frames, {counts['event_packets']} event packets "
           f"({counts['events']} events)")
     return 0

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import textwrap
 from pathlib import Path
 
@@ -150,24 +149,45 @@ def _add_output_options(p: argparse.ArgumentParser) -> None:
                    help="simulated sessions: GS truth images stored per RS frame (default 1)")
 
 
-def _progress(line: str) -> None:
-    if sys.stderr.isatty():
-        print(f"\r{line}   ", end="", file=sys.stderr, flush=True)
+class _RecordingBar:
+    """The recording's progress bar: frames of a simulated or replayed session (as fast as the host goes),
+    seconds of a live one (its duration), with the event rate and the drops beside it."""
+
+    def __init__(self, *, live: bool, duration_s: float, frames: int | None) -> None:
+        from rig import progress
+
+        self.live = live
+        self.bar = (progress.bar(duration_s, desc="recording", unit="s") if live
+                    else progress.bar(frames, desc="recording", unit="frame"))
+
+    def __call__(self, status) -> None:
+        done = status.elapsed_s if self.live else (status.frames or 0)
+        self.bar.update(min(done, self.bar.total or done) - self.bar.n)
+        self.bar.set_postfix_str(status.postfix(), refresh=False)
+
+    def close(self, result=None) -> None:
+        if result is not None and not self.live:
+            self.bar.update(result.frames.items - self.bar.n)
+        self.bar.close()
 
 
 def _finish(result) -> int:
-    if sys.stderr.isatty():
-        print(file=sys.stderr)
     print(result.summary())
     return 1 if result.stopped_by == "disk" else 0
 
 
 def run_simulate(args: argparse.Namespace) -> int:
+    from drivers.sim import SimRig
     from rig.simulate import simulate_session
 
     config = sim_config_from_args(args)
-    result = simulate_session(args.out, config, args.duration, compression=args.compression,
-                              truth_per_frame=args.truth_per_frame, progress=_progress)
+    bar = _RecordingBar(live=False, duration_s=args.duration, frames=SimRig(config).frame_count(args.duration))
+    result = None
+    try:
+        result = simulate_session(args.out, config, args.duration, compression=args.compression,
+                                  truth_per_frame=args.truth_per_frame, progress=bar)
+    finally:
+        bar.close(result)
     return _finish(result)
 
 
@@ -214,10 +234,14 @@ def run_record(args: argparse.Namespace) -> int:
                                           "truth_per_frame": args.truth_per_frame})
             truth = truth_images(rig, args.duration, args.truth_per_frame) if args.truth_per_frame > 0 else None
         live = frames.info.live or events.info.live
+        bar = _RecordingBar(live=live, duration_s=args.duration,
+                            frames=rig.frame_count(args.duration) if rig is not None and not live else None)
+        result = None
         try:  # the recorder stores the box's markers in the session (/sync/markers)
             result = record(writer, frames, events, duration_s=args.duration if live else None, truth=truth,
-                            progress=_progress, markers=box.marker(frames) if box else None)
+                            progress=bar, markers=box.marker(frames) if box else None)
         finally:
+            bar.close(result)
             if box:
                 box.close()
         if result.markers:
