@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import sys
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -26,6 +27,15 @@ from drivers.session import messages
 __all__ = ["Bag", "BagError", "BagTopic"]
 
 STORAGE_SUFFIXES = (".mcap", ".db3")
+
+
+def _zstd():  # noqa: ANN202 - the zstd module
+    """The standard library's `compression.zstd` (Python 3.14+), else its backport (a declared dependency)."""
+    if sys.version_info >= (3, 14):
+        from compression import zstd
+    else:
+        from backports import zstd
+    return zstd
 
 
 class BagError(RigError):
@@ -136,8 +146,7 @@ class Bag:
         if self._compression != "file":
             return file
         # rosbag2's file compression: NAME_0.mcap.zstd holds NAME_0.mcap; rosbags reads it uncompressed.
-        from backports import zstd
-
+        zstd = _zstd()
         self._tmp = self._tmp or tempfile.TemporaryDirectory(prefix="rig-bag-")
         target = Path(self._tmp.name) / (file.name[:-5] if file.name.endswith(".zstd") else file.name)
         try:
@@ -200,9 +209,7 @@ class Bag:
                 for conn, log_ns, raw in reader.messages(connections=conns):
                     data = raw
                     if self._compression == "message":
-                        from backports import zstd
-
-                        data = zstd.decompress(raw)
+                        data = _zstd().decompress(raw)
                     try:
                         msg = self.typestore.deserialize_cdr(data, conn.msgtype)
                     except Exception as error:  # noqa: BLE001 - a message that does not parse is the file's fault
