@@ -92,10 +92,10 @@ class RSFrame:
         frame_id: camera frame counter (gaps mean dropped frames).
         exposure_start_ns: start of exposure of the first row read out, on the RS camera's clock. The
             live backends (genicam, lucid) set it to the camera's own frame timestamp (the buffer's
-            timestamp, in ns), taken as that start; a camera that latches its stamp elsewhere (frame
-            start, end of readout) is off by a constant that the trigger-edge clock fit (`calib`)
-            absorbs. The simulator gives the true start. It is the only camera stamp a frame carries:
-            a session's `/rs/readout` `camera_timestamp_ns` holds this same value.
+            timestamp, in ns), taken as that start; a camera that latches its stamp elsewhere (end of
+            exposure or of readout) is off by a constant at a fixed exposure, which the trigger-edge
+            clock fit (`calib`) absorbs. The simulator gives the true start. It is the only camera
+            stamp a frame carries: a session's `/rs/readout` `camera_timestamp_ns` holds this value.
         exposure_ns, line_time_ns: exposure per row and row-to-row delay.
         readout: readout direction.
         host_time_ns: host clock when the frame arrived.
