@@ -23,7 +23,8 @@ from inference.sinks import gs_png_path
 from inference.video import VideoWriter
 from inference.windows import rs_image_u8
 
-__all__ = ["ComparisonFrame", "comparison_frames", "comparison_panel", "worst_region", "write_comparison_video"]
+__all__ = ["ComparisonFrame", "comparison_frames", "comparison_panel", "truth_label", "worst_region",
+           "write_comparison_video"]
 
 ERROR_FULL_SCALE = 0.25  # an error of a quarter of full scale shows at the top of the colour map
 _GAP = 6
@@ -111,9 +112,8 @@ def comparison_panel(item: ComparisonFrame, region: tuple[int, int, int, int]) -
         return out
 
     columns = [("RS input", rs), ("corrected (EvUnroll)", corrected)]
-    if item.truth is not None:  # sessions store their truth as luma: say so beside a colour input
-        grey = item.rs.ndim == 3 and np.array_equal(item.truth[..., 0], item.truth[..., 2])
-        columns.append(("GS truth (luma)" if grey else "GS truth", item.truth))
+    if item.truth is not None:  # truth stored as luma says so beside a colour input
+        columns.append((truth_label(item), item.truth))
     rows = [_row([_labelled(boxed(image), name) for name, image in columns]),
             _row([_labelled(zoom(image), f"{name}, 2x zoom") for name, image in columns])]
     if item.truth is not None:
@@ -124,28 +124,72 @@ def comparison_panel(item: ComparisonFrame, region: tuple[int, int, int, int]) -
     return np.vstack([rows[0], gap, rows[1], gap, rows[2]] if len(rows) == 3 else [rows[0], gap, rows[1]])
 
 
+class _NearestTruth:
+    """The truth image nearest each asked time, read from the session's stream as the times advance.
+
+    The recorder writes truth in time order, so only the images around the current RS frame are held:
+    `drop_before(t)` forgets every image older than the last one at or before `t`.
+    """
+
+    def __init__(self, images: Iterator[tuple[int, np.ndarray]]) -> None:
+        self._images = images
+        self._held: list[tuple[int, np.ndarray]] = []
+        self._exhausted = False
+
+    def _read_until(self, t_ns: float) -> None:
+        while not self._exhausted and (not self._held or self._held[-1][0] < t_ns):
+            item = next(self._images, None)
+            if item is None:
+                self._exhausted = True
+            else:
+                self._held.append(item)
+
+    def drop_before(self, t_ns: float) -> None:
+        self._read_until(t_ns)
+        while len(self._held) > 1 and self._held[1][0] <= t_ns:
+            self._held.pop(0)
+
+    def nearest(self, t_ns: float) -> np.ndarray | None:
+        self._read_until(t_ns)
+        if not self._held:
+            return None
+        return min(self._held, key=lambda item: abs(item[0] - t_ns))[1]
+
+
 def comparison_frames(session_path: str | os.PathLike, report: dict) -> Iterator[ComparisonFrame]:
-    """Every GS frame of a `rig correct` report (its PNG output) with its RS input and the nearest truth."""
+    """Every GS frame of a `rig correct` report (its PNG output) with its RS input and the nearest truth.
+
+    Streams: frames and truth images are read as they are needed, so memory holds one RS frame's worth.
+    """
     png_dir = Path(report["outputs"]["png"])
     wanted = {r["frame"]: r["targets_us"] for r in report["per_frame"]}
     with SessionReader(session_path) as session:
         has_truth = bool(session.topic_counts().get(messages.TRUTH_IMAGE_TOPIC))
-        truth = sorted(session.truth_images(), key=lambda item: item[0]) if has_truth else []
-        stamps = np.array([t for t, _ in truth], np.float64)
+        truth = _NearestTruth(session.truth_images()) if has_truth else None
         for index, frame in enumerate(session.frames()):
             if index > max(wanted, default=-1):
                 break
             if index not in wanted:
                 continue
             rs = rs_image_u8(frame)
+            if truth is not None and wanted[index]:
+                truth.drop_before(min(wanted[index]) * 1000)
             for k, target in enumerate(wanted[index]):
                 image = cv2.imread(str(gs_png_path(png_dir, index, k)), cv2.IMREAD_UNCHANGED)
                 if image is None:
                     continue
                 corrected = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-                nearest = truth[int(np.argmin(np.abs(stamps - target * 1000)))][1] if truth else None
+                nearest = truth.nearest(target * 1000) if truth is not None else None
                 yield ComparisonFrame(index, k, target, rs, corrected,
                                       None if nearest is None else truth_u8(nearest))
+
+
+def truth_label(item: ComparisonFrame) -> str | None:
+    """What the truth column is: "GS truth", "GS truth (luma)" beside a colour input, None without truth."""
+    if item.truth is None:
+        return None
+    grey = item.rs.ndim == 3 and np.array_equal(item.truth[..., 0], item.truth[..., 2])
+    return "GS truth (luma)" if grey else "GS truth"
 
 
 def write_comparison_video(session_path: str | os.PathLike, report: dict, out: str | os.PathLike, *,
@@ -156,7 +200,8 @@ def write_comparison_video(session_path: str | os.PathLike, report: dict, out: s
     The zoomed window is fixed for the whole video: where the middle panel's RS input is most wrong
     (against the truth, or against the corrected frame when there is none). Frames stream through
     (two passes: one to the middle panel, one to write), so memory holds one panel; `max_frames`
-    keeps the first that many GS frames.
+    keeps the first that many GS frames. The result's "truth" is the truth column's label (None: no
+    truth, and no error maps).
     """
     counts = [len(r["targets_us"]) for r in report["per_frame"]]
     total = min(sum(counts), max_frames) if max_frames else sum(counts)
@@ -178,5 +223,5 @@ def write_comparison_video(session_path: str | os.PathLike, report: dict, out: s
             video.write(panel)
             if still is not None and (item.frame, item.k) == (middle.frame, middle.k):
                 cv2.imwrite(str(still), cv2.cvtColor(panel, cv2.COLOR_RGB2BGR))
-    return {"video": str(out), "frames": video.frames, "region": list(region),
+    return {"video": str(out), "frames": video.frames, "region": list(region), "truth": truth_label(middle),
             **({"still": str(still)} if still is not None else {})}

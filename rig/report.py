@@ -118,43 +118,52 @@ vertical-align:top;font-variant-numeric:tabular-nums}th{background:#f0f0f0;font-
 """
 
 
-def render_report(*, title: str, correction: dict, session: Path, calibration_path: Path,
-                  videos: list[tuple[str, Path]], stills: list[tuple[str, Path]],
-                  truth_errors: dict | None = None, extra: dict | None = None) -> str:
-    """The page as HTML text; every file it shows is read and embedded now."""
-    calibration = json.loads(Path(calibration_path).read_text())
-    parts = [f"<h1>{html.escape(title)}</h1>"]
+def _figure(caption: str, path: Path, *, video: bool = False, name: bool = True) -> str:
+    """One embedded video or PNG with its caption (and its file name, `name`)."""
+    label = html.escape(caption) + (f" (<code>{html.escape(path.name)}</code>)" if name else "")
+    if video:
+        media = (f'<video controls autoplay muted loop playsinline preload="auto" '
+                 f'src="{_data_uri(path, "video/mp4")}"></video>')
+    else:
+        media = f'<img alt="{html.escape(caption)}" src="{_data_uri(path, "image/png")}">'
+    return f"<figure>{media}<figcaption>{label}</figcaption></figure>"
+
+
+def _summary_section(correction: dict) -> list[str]:
+    """The headline numbers: scores against the truth where there is one, and what was made."""
     summary = [("RS frames corrected", correction["frames"]), ("GS frames made", correction["gs_frames"])]
     if "psnr_rs" in correction:
         summary = [("PSNR, RS input", f"{correction['psnr_rs']:.2f} dB"),
                    ("PSNR, corrected", f"{correction['psnr_corrected']:.2f} dB"),
                    ("SSIM, RS input", f"{correction['ssim_rs']:.3f}"),
                    ("SSIM, corrected", f"{correction['ssim_corrected']:.3f}"), *summary]
-    parts.append('<div class="big">' + "".join(f"<div>{html.escape(k)}<b>{html.escape(str(v))}</b></div>"
-                                               for k, v in summary) + "</div>")
+    parts = ['<div class="big">' + "".join(f"<div>{html.escape(k)}<b>{html.escape(str(v))}</b></div>"
+                                           for k, v in summary) + "</div>"]
     if "psnr_rs" in correction:
         parts.append("<p>Scores are against the simulator's global-shutter ground truth, on luma, averaged over "
                      "each RS frame's GS frames.</p>")
+    return parts
 
-    parts.append("<h2>Videos</h2>")
-    for caption, path in videos:
-        parts.append(f'<figure><video controls autoplay muted loop playsinline preload="auto" '
-                     f'src="{_data_uri(path, "video/mp4")}"></video>'
-                     f"<figcaption>{html.escape(caption)} (<code>{html.escape(path.name)}</code>)</figcaption>"
-                     "</figure>")
+
+def _media_section(videos: list[tuple[str, Path]], stills: list[tuple[str, Path]]) -> list[str]:
+    parts = ["<h2>Videos</h2>", *(_figure(caption, path, video=True) for caption, path in videos)]
     if stills:
-        parts.append("<h2>Side by side</h2>")
-        for caption, path in stills:
-            parts.append(f'<figure><img alt="{html.escape(caption)}" src="{_data_uri(path, "image/png")}">'
-                         f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+        parts += ["<h2>Side by side</h2>", *(_figure(caption, path, name=False) for caption, path in stills)]
+    return parts
 
+
+def _scores_section(correction: dict) -> list[str]:
     plot = _scores_plot(correction.get("per_frame", []))
-    if plot:
-        parts.append("<h2>Scores per frame</h2>")
-        parts.append(f'<figure><img alt="PSNR and SSIM per frame" src="{plot}"><figcaption>PSNR and SSIM of each '
-                     "RS frame (red) and of its corrected GS frames (green) against the truth</figcaption></figure>")
+    if not plot:
+        return []
+    return ["<h2>Scores per frame</h2>",
+            f'<figure><img alt="PSNR and SSIM per frame" src="{plot}"><figcaption>PSNR and SSIM of each RS frame '
+            "(red) and of its corrected GS frames (green) against the truth</figcaption></figure>"]
 
-    parts.append("<h2>Calibration</h2>")
+
+def _calibration_section(calibration: dict, calibration_path: Path, correction: dict,
+                         truth_errors: dict | None) -> list[str]:
+    """The calibration's numbers, residuals and plots, and its errors against a simulated rig's truth."""
     clock = calibration.get("clock") or {}
     h = calibration.get("homography_event_to_rs")
     rows = [("file", calibration_path), ("RS camera", "x".join(map(str, calibration.get("rs_size", [])))),
@@ -167,7 +176,7 @@ def render_report(*, title: str, correction: dict, session: Path, calibration_pa
     if h is not None:
         rows.append(("homography event -> RS", " / ".join(" ".join(f"{v:+.5g}" for v in row) for row in h)))
     rows.append(("clock used for this session", json.dumps(correction.get("clock", {}))))
-    parts.append(_table(rows))
+    parts = ["<h2>Calibration</h2>", _table(rows)]
     residuals = calibration.get("residuals") or {}
     if residuals:
         parts.append("<h3>Residuals</h3>" + _table([(f"{step}: {key}", _fmt(value)) for step, values in
@@ -182,12 +191,13 @@ def render_report(*, title: str, correction: dict, session: Path, calibration_pa
     plots = [(caption, calibration_path.with_suffix(f".{name}.png")) for name, caption in _PLOTS]
     plots = [(caption, path) for caption, path in plots if path.is_file()]
     if plots:
-        parts.append('<div class="plots">' + "".join(
-            f'<figure><img alt="{html.escape(caption)}" src="{_data_uri(path, "image/png")}">'
-            f"<figcaption>{html.escape(caption)} (<code>{html.escape(path.name)}</code>)</figcaption></figure>"
-            for caption, path in plots) + "</div>")
+        parts.append('<div class="plots">' + "".join(_figure(caption, path) for caption, path in plots) + "</div>")
+    return parts
 
-    parts.append("<h2>Provenance</h2>")
+
+def _provenance_section(correction: dict, session: Path, calibration: dict, calibration_path: Path,
+                        extra: dict | None) -> list[str]:
+    """What made this page: software versions, and the session, calibration and model files with digests."""
     model = Path(correction.get("model") or "")
     rows = [("made", datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M:%S UTC")),
             *((f"software: {k}", v) for k, v in _versions().items()),
@@ -200,12 +210,34 @@ def render_report(*, title: str, correction: dict, session: Path, calibration_pa
              ("speed", f"{correction.get('gs_frames_per_s')} GS frames/s ({correction.get('seconds')} s)"),
              ("line time used", f"{correction.get('line_time_us')} us")]
     rows += [(k, v) for k, v in (extra or {}).items()]
-    parts.append(_table(rows))
+    return ["<h2>Provenance</h2>", _table(rows)]
+
+
+def render_report(*, title: str, correction: dict, session: Path, calibration_path: Path,
+                  videos: list[tuple[str, Path]], stills: list[tuple[str, Path]],
+                  truth_errors: dict | None = None, extra: dict | None = None) -> str:
+    """The page as HTML text; every file it shows is read and embedded now."""
+    calibration = json.loads(Path(calibration_path).read_text())
+    parts = [f"<h1>{html.escape(title)}</h1>", *_summary_section(correction), *_media_section(videos, stills),
+             *_scores_section(correction),
+             *_calibration_section(calibration, Path(calibration_path), correction, truth_errors),
+             *_provenance_section(correction, Path(session), calibration, Path(calibration_path), extra)]
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             '<meta name="viewport" content="width=device-width, initial-scale=1">'
             '<link rel="icon" href="data:,">'  # no favicon request: nothing leaves the file
             f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>\n"
             + "\n".join(parts) + "\n</body></html>\n")
+
+
+def _comparison_captions(truth: str | None) -> tuple[str, str]:
+    """The comparison video's and still's captions, naming only the columns and rows they have."""
+    if truth is None:  # no truth: two columns and the zoom, no error maps
+        return ("RS input | corrected, with a 2x zoom on where the two differ most",
+                "the middle GS frame: RS input and corrected, full frames and zoom")
+    truth = truth.replace("GS truth", "truth")
+    return (f"RS input | corrected | {truth}, with a 2x zoom on where the RS input is most wrong, and the error "
+            "maps of both against the truth",
+            f"the middle GS frame: RS input, corrected and {truth}; full frames, zoom, error maps")
 
 
 def build_report(session: str | os.PathLike, calibration: str | os.PathLike, correction: dict,
@@ -226,9 +258,9 @@ def build_report(session: str | os.PathLike, calibration: str | os.PathLike, cor
                                             still=out.parent / still_name, max_frames=MAX_VIDEO_FRAMES)
     videos, stills = [], []
     if comparison:
-        videos.append(("RS input | corrected | truth, with a 2x zoom on where the RS input is most wrong and the "
-                       "error maps", Path(comparison["video"])))
-        stills.append(("the middle GS frame: full frames, zoom, error maps", Path(comparison["still"])))
+        video_caption, still_caption = _comparison_captions(comparison.get("truth"))
+        videos.append((video_caption, Path(comparison["video"])))
+        stills.append((still_caption, Path(comparison["still"])))
     if "mp4" in correction.get("outputs", {}):
         videos.append(("the corrected GS video", Path(correction["outputs"]["mp4"])))
     truth_errors = _sim_truth_errors(session, load_calibration(calibration))

@@ -136,6 +136,42 @@ def test_report_page_is_self_contained(corrected):
                  file_digest(root / "scene.mcap"), "line time"):
         assert text in page, text
     assert written["comparison_video"].endswith("comparison.mp4")
+    # The session's truth is mono16: its column (and the captions) say luma beside the colour input.
+    assert "RS input | corrected | truth (luma)" in page and "error maps" in page
+
+
+def test_comparison_panel_takes_colour_or_luma_truth():
+    from rig.comparison import ComparisonFrame, comparison_panel, truth_label, truth_u8
+
+    rng = np.random.default_rng(0)
+    rs = rng.integers(0, 256, (64, 96, 3), np.uint8)
+    colour = rng.random((64, 96, 3), np.float32)
+    for truth, label in ((colour, "GS truth"), (colour @ np.float32([0.2126, 0.7152, 0.0722]), "GS truth (luma)")):
+        item = ComparisonFrame(0, 0, 0.0, rs, rs, truth_u8(truth))
+        assert truth_label(item) == label
+        panel = comparison_panel(item, (8, 8, 48, 32))
+        assert panel.shape[1] == 3 * 96 + 2 * 6 and panel.shape[0] > 3 * 64  # three columns, three rows
+    assert truth_label(ComparisonFrame(0, 0, 0.0, rs, rs, None)) is None
+
+
+def test_comparison_streams_the_truth():
+    """The nearest truth image of each target, holding only the images around the current frame."""
+    from rig.comparison import _NearestTruth
+
+    held = []
+
+    def images():
+        for t in range(0, 100_000, 1000):  # an image every 1000 ns
+            held.append(t)
+            yield t, np.full((2, 2), t, np.float32)
+
+    truth = _NearestTruth(images())
+    for frame_start in range(0, 90_000, 10_000):
+        truth.drop_before(frame_start)
+        for target in (frame_start + 400, frame_start + 2600, frame_start + 5000):
+            assert truth.nearest(target)[0, 0] == round(target / 1000) * 1000
+        assert len(truth._held) <= 7  # the images of this frame's span, not the session's
+    assert len(held) < 100  # read only as far as the last target needed
 
 
 def _chromium() -> str | None:
@@ -260,3 +296,4 @@ def test_report_page_of_a_session_without_truth(corrected, tmp_path):
     assert page.count("data:video/mp4;base64,") == 2
     width = _probe(written["comparison_video"])[2]
     assert width == 2 * 96 + 6  # two columns: RS input | corrected
+    assert "error map" not in page and "| truth" not in page  # the captions name only what is shown
