@@ -271,11 +271,12 @@ class _FailsOnFrame:
         return [rs.copy() for _ in targets_us]
 
 
-@pytest.mark.parametrize("error, expected", [
-    (RuntimeError("CUDA out of memory\n(a second line the user need not see)"),
+@pytest.mark.parametrize("error, raised_as, expected", [
+    (RuntimeError("CUDA out of memory\n(a second line the user need not see)"), ModelError,
      "{session}: frame 3: correction failed (RuntimeError: CUDA out of memory)"),
-    (ModelError("the model does not fit this input"), "the model does not fit this input")])  # raised as it is
-def test_a_frame_that_raises_leaves_closed_readable_outputs(scene, tmp_path, error, expected):
+    (ModelError("the model does not fit this input"), ModelError, "the model does not fit this input"),
+    (KeyboardInterrupt(), KeyboardInterrupt, "")])  # ours and Ctrl-C are raised as they are
+def test_a_frame_that_raises_leaves_closed_readable_outputs(scene, tmp_path, error, raised_as, expected):
     # The unroller raises on the fourth frame (index 3): the error is one line (naming the session and the
     # frame when it was not already ours), and the MP4 and MCAP were finished: they hold the frames before it.
     from mcap.reader import make_reader
@@ -284,7 +285,7 @@ def test_a_frame_that_raises_leaves_closed_readable_outputs(scene, tmp_path, err
     plan = plan_correction(session, calib, times=TargetTimes(count=2))
     assert len(plan.frames) > 3
     out = tmp_path / "out"
-    with pytest.raises(ModelError) as raised:
+    with pytest.raises(raised_as) as raised:
         correct_session(plan, _FailsOnFrame(3, error), out, RunSettings(outputs=("png", "mp4", "mcap")))
     message = str(raised.value)
     assert "\n" not in message and expected.format(session=session) in message, message
