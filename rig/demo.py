@@ -30,12 +30,14 @@ __all__ = ["CALIBRATION_RIG", "DEMO_RIG", "calibration_errors", "run_demo"]
 # The simulated rig: a 640x360 RS camera at 20 fps (14.4 ms readout) and a slightly wider-angle,
 # mirrored, rotated event sensor on a drifting clock (the defaults of `drivers.sim`).
 DEMO_RIG = SimConfig(seed=7)
-CALIBRATION_SECONDS = 7.0
+# The board's six 1 s poses, then 0.5 s of LED: ten frames, about 60 band edges for the line time (20 frames
+# gave 115 edges and a line time 0.0002% from the truth; the demo needs 0.2%).
+CALIBRATION_SECONDS = 6.5
 # The calibration session's rig: the demo rig with a short exposure (sharp board, LED bands).
 CALIBRATION_RIG = dataclasses.replace(DEMO_RIG, scene=SceneConfig(name="calibration"),
                                       rs=dataclasses.replace(RSCameraConfig(), exposure_ns=150_000))
-SCENE_SECONDS = 0.3
-# The scene: colour (so three planes to correct: a shorter scene keeps the demo's time), a pan fast
+SCENE_SECONDS = 0.25  # five RS frames: correcting them is most of the demo's time
+# The scene: colour (so three planes to correct: a short scene keeps the demo's time), a pan fast
 # enough that the buildings' verticals lean by about 13 px over the 14.4 ms readout.
 SCENE = SceneConfig(name="city", speed=900.0, color=True)
 
@@ -69,12 +71,12 @@ def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    Unroller.load(model)  # refuse a missing or broken model before minutes of simulation
+    unroller = Unroller.load(model)  # refuse a missing or broken model before minutes of simulation
     timings = {}
     start = time.perf_counter()
 
     calibration_rig = CALIBRATION_RIG
-    log(f"1/4 recording a {CALIBRATION_SECONDS:.0f} s calibration session (board, then LED) ...")
+    log(f"1/4 recording a {CALIBRATION_SECONDS:g} s calibration session (board, then LED) ...")
     simulate_session(out / "calibration.mcap", calibration_rig, CALIBRATION_SECONDS, truth_per_frame=0)
     timings["record_calibration_s"] = round(time.perf_counter() - start, 2)
 
@@ -101,7 +103,7 @@ def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None
     log(f"4/4 correcting every RS frame into {times} GS frames with the bundled EvUnroll model ...")
     t = time.perf_counter()
     plan = plan_correction(out / "scene.mcap", out / "calib.json", times=TargetTimes(count=times))
-    report = correct_session(plan, Unroller.load(model), out / "corrected")
+    report = correct_session(plan, unroller, out / "corrected")
     timings["correct_s"] = round(time.perf_counter() - t, 2)
 
     log("    the comparison video and the report page ...")
