@@ -90,10 +90,14 @@ def correct_batch(jobs: list[Job], runner, settings: RunSettings = RunSettings()
             writer.ready(k, lambda s=shard, j=j: _read_back(s, jobs[j].out_dir))
             writer.result.resumed.append(shard.name)
             progress and progress(len(shard.frames))
-    for position, outcome in runner.run([shards[k][1] for k in todo], settings.tile):
-        k = todo[position]
-        writer.ready(k, outcome)
-        progress and progress(len(shards[k][1].frames))
+    try:
+        for position, outcome in runner.run([shards[k][1] for k in todo], settings.tile):
+            k = todo[position]
+            writer.ready(k, outcome)
+            progress and progress(len(shards[k][1].frames))
+    except BaseException:  # Ctrl-C or a runner that breaks: what was written stays a valid file
+        writer.abandon()
+        raise
     return writer.finish()
 
 
@@ -127,6 +131,14 @@ class _OrderedWriter:
             output.add(corrected)
         if "png" in self.settings.outputs:
             _write_marker(self.jobs[j], shard, self.settings, self.runner.model, outcome)
+
+    def abandon(self) -> None:
+        """Close every session's outputs (valid up to the last frame written) on the way out of a failure."""
+        for output in self.outputs.values():
+            try:
+                output.close()
+            except Exception:  # noqa: BLE001, S110 - the failure being raised matters more than a close error
+                pass
 
     def finish(self) -> BatchResult:
         for j, output in self.outputs.items():

@@ -83,6 +83,31 @@ def test_shards_in_process_match_one_pass_and_a_rerun_resumes(scene, tiny_model_
     assert second.reports[str(tmp_path / "batch")]["per_frame"] == one["per_frame"]  # scores included
 
 
+class _Interrupted(_Counting):
+    """Ctrl-C after the first shard's frames (a runner's loop cut short)."""
+
+    def run(self, shards, tile):
+        for k, outcome in self.inner.run(shards, tile):
+            yield k, outcome
+            raise KeyboardInterrupt
+
+
+def test_an_interrupted_batch_leaves_closed_readable_outputs(scene, tiny_model_path, tmp_path):
+    from mcap.reader import make_reader
+
+    session, calib = scene
+    plan = plan_correction(session, calib, times=TargetTimes(count=2))
+    settings = RunSettings(outputs=("mp4", "mcap"))
+    with pytest.raises(KeyboardInterrupt):
+        correct_batch([Job(plan, tmp_path / "cut")], _Interrupted(InProcessRunner(Unroller.load(tiny_model_path))),
+                      settings, shard_frames=2)
+    video = cv2.VideoCapture(str(tmp_path / "cut" / "gs.mp4"))
+    assert video.isOpened() and int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 2 * 2  # the first shard: 2 RS x 2 times
+    with (tmp_path / "cut" / "corrected.mcap").open("rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None and sum(1 for _ in reader.iter_messages()) == 2 * 2
+
+
 def test_ray_with_two_workers_gives_the_in_process_pngs(scene, tiny_model_path, tmp_path, capsys):
     # `rig correct A B --ray --workers 2`: a local Ray cluster with two workers, against the same command in-process.
     pytest.importorskip("ray", reason="ray is an optional extra (pip install '.[ray]')")
