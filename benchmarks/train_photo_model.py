@@ -187,6 +187,29 @@ def evaluate_model(model: Path, data: Path, budget: Budget, log) -> dict:
     return evaluation
 
 
+def bundle(size: str, out: Path, log) -> Path:
+    """Export `size`'s weights over the bundled model, with its card (data, training, the same scores)."""
+    from inference.evaluate import write_card
+    from inference.export import export_checkpoint
+    from inference.unroller import BUNDLED_MODEL
+
+    trained = json.loads((out / "models" / f"evunroll-photo-{size}.card.json").read_text())
+    previous = json.loads(BUNDLED_MODEL.with_suffix(".card.json").read_text()) if BUNDLED_MODEL.is_file() else {}
+    model = export_checkpoint(out / f"run-{size}" / "checkpoint.pt", BUNDLED_MODEL, pt2=True)
+    shutil.copy(out / f"run-{size}" / "loss.png", model.with_suffix(".loss.png"))
+    card_path = model.with_suffix(".card.json")
+    card = json.loads(card_path.read_text())
+    card["data"], card["training"]["hardware"] = trained["data"], trained["training"]["hardware"]
+    card["training"]["script"] = "benchmarks/train_photo_model.py " + " ".join(sys.argv[1:])
+    init = card["training"].get("init")
+    if init and Path(init["from"]).resolve() == BUNDLED_MODEL.resolve():  # that file is now the new model
+        init["from"] = f"the previously bundled {BUNDLED_MODEL.name} (sha256 {previous.get('sha256', '?')[:16]}...)"
+    card_path.write_text(json.dumps(card, indent=2) + "\n")
+    write_card(model, trained["evaluation"])  # the same weights: the same scores
+    log(f"bundled evunroll-photo-{size} as {model} (and .pt2, card, loss curve)")
+    return model
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--budget", choices=sorted(BUDGETS), required=True)
@@ -196,6 +219,7 @@ def main() -> None:
     parser.add_argument("--device", default=None, help="cpu or cuda (default: cuda when there is one)")
     parser.add_argument("--checkpoint-every", type=int, default=100)
     parser.add_argument("--skip-eval", action="store_true")
+    parser.add_argument("--bundle", action="store_true", help="export the model to bundle over the bundled one")
     parser.add_argument("--init", action="append", default=[], metavar="SIZE=PATH",
                         help="fine-tune SIZE from PATH (a checkpoint.pt or an exported model with its card), "
                              "e.g. small=inference/models/evunroll-small.pt")
@@ -257,6 +281,8 @@ def main() -> None:
         if fits:
             best = max(fits, key=lambda s: fits[s]["sets"]["photos-clean"]["full"]["psnr"])
             log(f"bundle: evunroll-photo-{best} (best photos-clean PSNR within {CPU_LIMIT_MS:.0f} ms per GS frame)")
+            if args.bundle:
+                bundle(best, args.out, log)
         else:
             log("bundle: none of the models is within the CPU limit or has a photograph score")
     log(f"total {time.perf_counter() - began:.0f} s")

@@ -202,6 +202,15 @@ def format_table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def _data_summary(data: dict | None) -> str:
+    """What the samples were made from, as the card's Data line says it."""
+    if not data or not data.get("photographs"):
+        return "built-in textures, event sensors from 0.4 to 1 event px per RS px"
+    images = sum(c["images"] for c in data["photographs"])
+    return (f"scenes from {images} training photographs (below) with the fitted sensor noise and 0.4 to 1.2 event "
+            f"px per RS px; {data.get('also', '')}").rstrip("; ")
+
+
 def write_card(model: Path, evaluation: dict) -> Path:
     """Put the evaluation into `<model>.card.json` and render `<model>.card.md` from it."""
     card_path = model.with_suffix(".card.json")
@@ -214,10 +223,11 @@ def write_card(model: Path, evaluation: dict) -> Path:
           f"- SHA-256: `{card.get('sha256', '?')}` ({card.get('bytes', 0) / 1e6:.1f} MB)",
           f"- Architecture: EvUnroll (CVPR 2022) after the paper's Sec. 3.3, width {arch.get('width')}, "
           f"depth {arch.get('depth')}, {arch.get('bins')} bins, {arch.get('parameters', 0) / 1e6:.2f} M parameters",
-          f"- Training: {training.get('steps')} steps on simulated samples (`python -m inference.dataset --split "
-          f"train`), stages flow / synthesis / refine / joint, config `{json.dumps(training.get('config', {}))}`",
-          f"- Data: {training.get('samples')} simulated 192x128 samples (randomised sensor, motion, scenes, event "
-          "sensors from 0.4 to 1 event px per RS px; textures and seeds disjoint from the held-out sets), crops "
+          f"- Training: {training.get('steps')} steps on simulated samples "
+          f"(`{training.get('script') or 'python -m inference.dataset --split train'}`), stages flow / synthesis / "
+          f"refine / joint, config `{json.dumps(training.get('config', {}))}`",
+          f"- Data: {training.get('samples')} simulated 192x128 samples ({_data_summary(card.get('data'))}; "
+          "randomised sensor, motion, scenes; images and seeds disjoint from the held-out sets), crops "
           f"{training.get('config', {}).get('crop', 64)} px "
           f"wide at full height, horizontal flips; {(training.get('wall_s') or 0) / 60:.0f} min on "
           f"{training.get('hardware') or '2 CPU cores'}"
