@@ -203,18 +203,35 @@ def event_step_times(cd: np.ndarray, steps: RSSteps, predicted_us: np.ndarray, *
         pixel = burst["y"].astype(np.int64) * 65536 + burst["x"]
         _, first = np.unique(pixel, return_index=True)  # events are in time order: the first per pixel
         if len(first) >= 10:
-            times[i] = float(np.median(burst["t"][first]))
+            times[i] = _burst_centre(burst["t"][first].astype(np.float64))
     return times
 
 
+def _burst_centre(first_us: np.ndarray) -> float:
+    """A burst's time from its pixels' first events: the mean of those near the median, mid-tick.
+
+    Event times are whole microseconds, rounded down. With timestamp jitter (any real sensor), the
+    mean over hundreds of pixels resolves a fraction of a microsecond where the median of whole
+    ticks cannot; a pixel far off (noise, a straggler) is left out. Every tick stands for the
+    microsecond after it: +0.5 us centres it.
+    """
+    median = float(np.median(first_us))
+    spread = 1.4826 * float(np.median(np.abs(first_us - median)))
+    near = first_us[np.abs(first_us - median) <= max(3.0 * spread, 1.0)]
+    return float(np.mean(near)) + 0.5
+
+
 def fit_light_steps(steps: RSSteps, event_us: np.ndarray, line_time_us: float, *, fit_line_time: bool,
-                    fit_drift: bool = True, rounds: int = 4,
-                    anchors: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[float, float, float, np.ndarray]:
+                    fit_drift: bool = True, rounds: int = 4, anchors: tuple[np.ndarray, np.ndarray] | None = None,
+                    groups: np.ndarray | None = None) -> tuple[float, float, float, np.ndarray]:
     """Least squares t_rs = scale * t_event + offset with t_rs = base + L * row: (scale, offset, L, kept).
 
     Pairs off the line by more than 4 robust standard deviations (at least 5 us) are dropped and the
     fit repeated. `anchors`: exact (event us, RS us) pairs (sync-box markers both cameras stamped),
     in every round, weighted by `_ANCHOR_WEIGHT` (a stamp is good to a microsecond, a step to a few).
+    `groups`: each step's kind (0 board blink, 1 LED edge); from the second round each kind is weighted
+    by its own residual spread (1 / sigma^2), so a few coarse board steps far up and down the frame do
+    not lean the line time that many tight LED steps give, yet still carry the drift over the session.
     """
     kept = np.isfinite(event_us)
     if kept.sum() < 4:
@@ -222,10 +239,12 @@ def fit_light_steps(steps: RSSteps, event_us: np.ndarray, line_time_us: float, *
     ref = float(np.median(event_us[kept]))
     scale, offset, line = 1.0, 0.0, line_time_us
     a_ev, a_rs = (np.zeros(0), np.zeros(0)) if anchors is None else (np.asarray(anchors[0]), np.asarray(anchors[1]))
+    groups = np.zeros(len(steps), int) if groups is None else np.asarray(groups, int)
+    step_w = np.ones(len(steps))
     for _ in range(rounds):
         e = np.r_[event_us[kept], a_ev] - ref
         b, r = np.r_[steps.base_us[kept], a_rs], np.r_[steps.row[kept], np.zeros(len(a_ev))]
-        w = np.r_[np.ones(int(kept.sum())), np.full(len(a_ev), _ANCHOR_WEIGHT)]
+        w = np.r_[step_w[kept], np.full(len(a_ev), _ANCHOR_WEIGHT)]
         columns = [np.ones_like(e)] + ([e] if fit_drift else []) + ([-r] if fit_line_time else [])
         target = b + (0.0 if fit_line_time else line * r) - (0.0 if fit_drift else e)
         solution = np.linalg.lstsq(np.stack(columns, axis=1) * w[:, None], target * w, rcond=None)[0]
@@ -235,10 +254,28 @@ def fit_light_steps(steps: RSSteps, event_us: np.ndarray, line_time_us: float, *
         residual = steps.base_us + line * steps.row - (scale * (event_us - ref) + offset)
         spread = 1.4826 * np.median(np.abs(residual[kept] - np.median(residual[kept])))
         good = np.isfinite(residual) & (np.abs(residual - np.median(residual[kept])) <= max(4 * spread, 5.0))
-        if good.sum() < 4 or np.array_equal(good, kept):
+        weights = _group_weights(residual, good if good.sum() >= 4 else kept, groups)
+        if good.sum() < 4 or (np.array_equal(good, kept) and np.allclose(weights, step_w, rtol=0.05)):
             break
-        kept = good
+        kept, step_w = good, weights
     return scale, offset - scale * ref, line, kept
+
+
+def _group_weights(residual: np.ndarray, kept: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """Row weights (sqrt of 1 / sigma^2, relative to the tightest kind) from each kind's robust spread.
+
+    A kind with fewer than 4 kept steps cannot say its spread and keeps weight 1; so does a session
+    of one kind. The spread is floored at 0.2 us (a tick's rounding) so no kind takes over entirely.
+    """
+    sigma = {}
+    for g in np.unique(groups[kept]):
+        r = residual[kept & (groups == g)]
+        if len(r) >= 4:
+            sigma[g] = max(1.4826 * float(np.median(np.abs(r - np.median(r)))), 0.2)
+    if len(sigma) < 2:
+        return np.ones(len(residual))
+    best = min(sigma.values())
+    return np.array([best / sigma.get(g, best) for g in groups])
 
 
 def _agreeing_anchors(anchors: tuple[np.ndarray, np.ndarray] | None, clock, rms_us: float,
@@ -306,7 +343,7 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
         rows_spread = np.ptp(steps.row[found]) if found.any() else 0.0
         fitting_line = fit_line_time and rows_spread >= _MIN_ROW_SPREAD * frames[0].height
         scale, offset, line, kept = fit_light_steps(steps, events, line, fit_line_time=fitting_line,
-                                                    fit_drift=span >= _MIN_DRIFT_SPAN_US)
+                                                    fit_drift=span >= _MIN_DRIFT_SPAN_US, groups=led)
         clock = SyncResult(scale, offset, SyncMethod.LIGHT_STEPS).clock
         window = np.minimum(window, 500.0)
     residual = (steps.base_us + line * steps.row - clock.rs_us(events))[kept]
@@ -316,7 +353,7 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
         span = np.ptp(np.r_[events[kept], used[0]])
         scale, offset, line, kept = fit_light_steps(steps, np.where(kept, events, np.nan), line,
                                                     fit_line_time=fitting_line, fit_drift=span >= _MIN_DRIFT_SPAN_US,
-                                                    rounds=1, anchors=used)
+                                                    rounds=2, anchors=used, groups=led)
         clock = SyncResult(scale, offset, SyncMethod.LIGHT_STEPS).clock
         residual = (steps.base_us + line * steps.row - clock.rs_us(events))[kept]
         rms = float(np.sqrt(np.mean(residual**2)))

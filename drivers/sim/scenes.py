@@ -122,8 +122,11 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
                                duration_s=CALIBRATION_BOARD_S + 1)
         board_layers, poses = _charuco_layers(size, rng, board, Gate(blink, 0.0, CALIBRATION_BOARD_S),
                                               cover_field=True)
-        # The LED runs on its own oscillator, not the camera's: 0.13% off `led_hz`, its bands drift
-        # through the frames (locked to the frame rate, they would sit on the same rows in every frame).
+        # The LED runs on its own oscillator, not the camera's, set off `led_hz` so that its period and
+        # the frame period are far from any simple ratio: at 20 fps each frame finds the LED 0.618 (the
+        # golden ratio) of a period further on, so its edges sweep every row within a few frames, both
+        # polarities. Near a simple ratio (0.13 % off, as before) the edges crept over the same ~90 rows
+        # for the whole LED phase, and the line time leaned on them.
         led = _led_layers(size, Gate(Blink(hz=led_hz * (1 + _LED_OSCILLATOR_OFFSET), low=0.45, high=1.0),
                                      CALIBRATION_BOARD_S), left=0.02)
         layers = (*board_layers, led[1])
@@ -151,7 +154,7 @@ def _city_layers(size, seed, color, speed) -> tuple[TextureLayer, BladeLayer]:
 
 _MONITOR_BLACK, _MONITOR_WHITE = 0.05, 0.9
 CALIBRATION_BOARD_S = 6.0  # the calibration scene shows the board this long, then the LED
-_LED_OSCILLATOR_OFFSET = 1.3e-3
+_LED_OSCILLATOR_OFFSET = (np.sqrt(5.0) - 1.0) / 20.0  # 200 Hz -> 212.36 Hz: 10.618 periods a frame at 20 fps
 
 
 def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False) -> tuple[tuple[TextureLayer, ...], list]:
