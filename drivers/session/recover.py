@@ -50,7 +50,7 @@ from mcap.records import (
     SummaryOffset,
 )
 from mcap.writer import CompressionType, Writer
-from mcap_ros2._dynamic import generate_dynamic
+from mcap_ros2.decoder import DecoderFactory
 
 from drivers.errors import SessionError
 from drivers.session import messages
@@ -323,7 +323,7 @@ class _Salvage:
                                                 f"replaced by this software's definition")
                 continue
             try:
-                generate_dynamic(schema.name, schema.data.decode())
+                DecoderFactory().decoder_for("cdr", schema)  # parses the definition: raises when damaged
             except Exception:  # noqa: BLE001 - a damaged definition makes the parser raise anything
                 del self.schemas[sid]
                 self.report.lost_records.append(f"schema {schema.name[:60]!r} (damaged in every copy)")
