@@ -264,16 +264,19 @@ def fit_light_steps(steps: RSSteps, event_us: np.ndarray, line_time_us: float, *
 def _group_weights(residual: np.ndarray, kept: np.ndarray, groups: np.ndarray) -> np.ndarray:
     """Row weights (sqrt of 1 / sigma^2, relative to the tightest kind) from each kind's robust spread.
 
-    A kind with fewer than 4 kept steps cannot say its spread and keeps weight 1; so does a session
-    of one kind. The spread is floored at 0.2 us (a tick's rounding) so no kind takes over entirely.
+    A kind with fewer than 4 kept steps cannot say its own spread: it gets the spread of all kept
+    steps together. A session of one kind keeps weight 1. Spreads are floored at 0.2 us (a tick's
+    rounding) so that no kind takes over entirely.
     """
-    sigma = {}
-    for g in np.unique(groups[kept]):
-        r = residual[kept & (groups == g)]
-        if len(r) >= 4:
-            sigma[g] = max(1.4826 * float(np.median(np.abs(r - np.median(r)))), 0.2)
-    if len(sigma) < 2:
+    def robust_sigma(r: np.ndarray) -> float:
+        return max(1.4826 * float(np.median(np.abs(r - np.median(r)))), 0.2)
+
+    present = np.unique(groups[kept])
+    if len(present) < 2:
         return np.ones(len(residual))
+    pooled = robust_sigma(residual[kept])
+    sigma = {g: robust_sigma(residual[kept & (groups == g)]) if (kept & (groups == g)).sum() >= 4 else pooled
+             for g in present}
     best = min(sigma.values())
     return np.array([best / sigma.get(g, best) for g in groups])
 
