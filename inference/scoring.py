@@ -45,6 +45,8 @@ def score_frame(result: Corrected) -> dict:
     for t, gs in zip(window.targets_us, result.gs, strict=True):
         reference = _nearest_truth(window.truth, t * 1000.0, tolerance_ns)
         if reference is not None:
+            if reference.ndim == 3:  # colour truth is scored on luma, as the RS input and GS frames are
+                reference = reference @ np.array([0.2126, 0.7152, 0.0722], np.float32)
             ref = np.clip(reference, 0, 1).astype(np.float64)
             rs_l, gs_l = _luma(window.rs), _luma(gs)
             scores.append((psnr(rs_l, ref), psnr(gs_l, ref), structural_similarity(rs_l, ref, data_range=1.0),

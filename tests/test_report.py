@@ -136,8 +136,18 @@ def test_report_page_is_self_contained(corrected):
                  file_digest(root / "scene.mcap"), "line time"):
         assert text in page, text
     assert written["comparison_video"].endswith("comparison.mp4")
-    # The session's truth is mono16: its column (and the captions) say luma beside the colour input.
-    assert "RS input | corrected | truth (luma)" in page and "error maps" in page
+    # A colour scene's truth is stored in colour (rgb16): its column is plain truth, not luma.
+    assert "RS input | corrected | truth" in page and "truth (luma)" not in page and "error maps" in page
+
+
+def test_a_colour_scene_keeps_its_truth_in_colour(corrected):
+    from drivers.session.reader import SessionReader
+
+    root, _, report = corrected
+    with SessionReader(root / "scene.mcap") as session:
+        _, truth = next(iter(session.truth_images()))
+    assert truth.shape[2] == 3 and truth.dtype == np.float32 and np.ptp(truth[..., 0] - truth[..., 2]) > 0.05
+    assert all(np.isfinite(r["psnr_corrected"]) for r in report["per_frame"])  # scored on luma, as RS and GS
 
 
 def test_comparison_panel_takes_colour_or_luma_truth():

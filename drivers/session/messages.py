@@ -5,7 +5,7 @@
 | /rs/image | sensor_msgs/msg/Image | RS frames; header.stamp = exposure start of the first row, RS clock |
 | /rs/readout | hybrid_rig_msgs/msg/RSReadout | each frame's timing (ours) |
 | /events | event_camera_msgs/msg/EventPacket | raw EVT 3.0 bytes as the sensor sent them, triggers included |
-| /truth/gs_image | sensor_msgs/msg/Image | simulated sessions only: sharp GS image (mono16, linear) at header.stamp |
+| /truth/gs_image | sensor_msgs/msg/Image | simulated only: sharp GS image (mono16, or rgb16; linear) at the stamp |
 | /gs/image | sensor_msgs/msg/Image | `rig correct` output (its own file): GS frame at header.stamp, RS clock |
 | /sync/markers | hybrid_rig_msgs/msg/SyncMarker | sync-box pulses (start, stop): host clock, RS camera's stamp |
 
@@ -103,9 +103,10 @@ EVENTS_TYPE = "event_camera_msgs/msg/EventPacket"
 READOUT_TYPE = "hybrid_rig_msgs/msg/RSReadout"
 MARKER_TYPE = "hybrid_rig_msgs/msg/SyncMarker"
 
-_CHANNELS = {"mono8": 1, "mono16": 1, "rgb8": 3, "32FC1": 1}
-_BYTES = {"mono8": 1, "mono16": 2, "rgb8": 1, "32FC1": 4}
-_DTYPES = {"mono8": np.uint8, "mono16": np.dtype("<u2"), "rgb8": np.uint8, "32FC1": np.dtype("<f4")}
+_CHANNELS = {"mono8": 1, "mono16": 1, "rgb8": 3, "rgb16": 3, "32FC1": 1}
+_BYTES = {"mono8": 1, "mono16": 2, "rgb8": 1, "rgb16": 2, "32FC1": 4}
+_DTYPES = {"mono8": np.uint8, "mono16": np.dtype("<u2"), "rgb8": np.uint8, "rgb16": np.dtype("<u2"),
+           "32FC1": np.dtype("<f4")}
 
 
 def stamp(ns: int) -> dict:
@@ -134,7 +135,7 @@ def image_message(image: np.ndarray, encoding: str, stamp_time_ns: int, frame_id
 
 
 def image_from_message(msg) -> np.ndarray:
-    """The pixel array of a decoded sensor_msgs/Image (mono8/16, rgb8, bayer_*8/16, 32FC1)."""
+    """The pixel array of a decoded sensor_msgs/Image (mono8/16, rgb8/16, bayer_*8/16, 32FC1)."""
     encoding = msg.encoding
     if encoding.startswith("bayer_"):
         dtype, channels = (np.dtype("<u2") if encoding.endswith("16") else np.uint8), 1

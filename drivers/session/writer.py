@@ -426,12 +426,14 @@ class SessionWriter:
         self._write(messages.EVENTS_TOPIC, messages.EVENTS_TYPE, messages.packet_cdr(packet), t, packet.seq)
 
     def write_truth_image(self, image: np.ndarray, rs_time_ns: int, log_time_ns: int) -> None:
-        """A simulated GS truth image (float linear intensity in [0, 1]) at a time on the RS clock."""
+        """A simulated GS truth image (float linear intensity in [0, 1], mono or RGB) at a time on the RS clock.
+
+        Colour stays colour (rgb16), so a report can show the truth beside colour RS and GS frames.
+        """
         counts = np.rint(np.clip(image, 0, 1) * 65535).astype(np.uint16)
-        if counts.ndim == 3:
-            counts = np.rint(counts @ np.array([0.2126, 0.7152, 0.0722])).astype(np.uint16)
+        encoding = "rgb16" if counts.ndim == 3 else "mono16"
         self._write(messages.TRUTH_IMAGE_TOPIC, messages.IMAGE_TYPE,
-                    messages.image_cdr(counts, "mono16", rs_time_ns, "truth"), log_time_ns)
+                    messages.image_cdr(counts, encoding, rs_time_ns, "truth"), log_time_ns)
 
     def write_marker(self, label: str, host_time_ns: int, rs_time_ns: int = 0) -> None:
         """A sync-box pulse ("start", "stop") at a host time (time.time_ns, the clock of frames and packets),
