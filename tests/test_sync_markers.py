@@ -116,3 +116,17 @@ def test_a_marker_without_its_trigger_edge_is_reported_not_used():
     sync = cal.SyncResult(1.0, 0.0, SyncMethod.CONTENT)
     assert marker_report(sync, markers, [])[0]["status"] == "no trigger edge found at its host time"
     assert Marker("x", 0.0, 1.0, 2.0).stamped
+
+
+def test_rig_simulate_takes_the_sync_box_and_rig_record_keeps_its_own():
+    from rig.cli import build_parser
+    from rig.commands.record import sim_config_from_args
+
+    parser = build_parser()
+    args = parser.parse_args(["simulate", "--out", "x.mcap", "--no-triggers", "--sync-box", "events"])
+    config = sim_config_from_args(args)
+    assert config.sync.sync_box == "events" and not config.sync.enabled
+    assert sim_config_from_args(parser.parse_args(["simulate", "--out", "x.mcap"])).sync.sync_box == "off"
+    record = parser.parse_args(["record", "--rs", "sim", "--ev", "sim", "--out", "x.mcap", "--duration", "1",
+                                "--sync-box"])
+    assert record.sync_box is True and sim_config_from_args(record).sync.sync_box == "off"  # the real box

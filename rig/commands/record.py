@@ -59,7 +59,7 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def add_sim_options(p: argparse.ArgumentParser) -> None:
+def add_sim_options(p: argparse.ArgumentParser, *, sync_box: bool = False) -> None:
     g = p.add_argument_group("simulated rig (defaults: the demo rig)")
     g.add_argument("--config", type=Path, help="rig configuration (TOML), see below")
     g.add_argument("--scene", help="scene name (default pan)")
@@ -77,6 +77,10 @@ def add_sim_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--drop-triggers", type=float, help="probability a frame's trigger pair is lost (default 0)")
     g.add_argument("--drop-frames", type=float, help="probability a frame is lost on its way (default 0)")
     g.add_argument("--no-triggers", action="store_true", help="ExposureActive not wired to Trigger In")
+    if sync_box:  # `rig simulate` only: `rig record --sync-box` is the real box
+        g.add_argument("--sync-box", dest="sim_sync_box", choices=["off", "both", "events"],
+                       help="USB sync box pulsing at start and stop, stamped by both cameras or the events only "
+                            "(default off)")
 
 
 def _read_config(args: argparse.Namespace) -> dict:
@@ -107,8 +111,9 @@ def sim_config_from_args(args: argparse.Namespace):
     ev_changes = {}
     if args.ev_size:
         ev_changes["width"], ev_changes["height"] = args.ev_size
-    sync_changes = {k: v for k, v in (("jitter_us", args.jitter_us), ("drop_trigger_prob", args.drop_triggers),
-                                      ("drop_frame_prob", args.drop_frames)) if v is not None}
+    options = (("jitter_us", args.jitter_us), ("drop_trigger_prob", args.drop_triggers),
+               ("drop_frame_prob", args.drop_frames), ("sync_box", getattr(args, "sim_sync_box", None)))
+    sync_changes = {k: v for k, v in options if v is not None}
     if args.no_triggers:
         sync_changes["enabled"] = False
     try:
@@ -127,7 +132,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     sim.add_argument("--out", required=True, type=Path, help="session file to write (.mcap)")
     sim.add_argument("--duration", type=float, default=2.0, help="simulated seconds (default 2)")
     _add_output_options(sim)
-    add_sim_options(sim)
+    add_sim_options(sim, sync_box=True)
     sim.set_defaults(run=run_simulate)
 
     rec = sub.add_parser("record", help="record an RS camera and an event camera into one session",
