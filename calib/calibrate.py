@@ -55,13 +55,22 @@ class SessionData:
         return (self.frames[0].width, self.frames[0].height)
 
 
-def load_session_data(path: str | os.PathLike) -> SessionData:
-    """All frames and all decoded events of a (calibration-length) session."""
+def load_session_data(path: str | os.PathLike, *, progress=None) -> SessionData:
+    """All frames and all decoded events of a (calibration-length) session.
+
+    `progress(done, total)`, if given, is called as the event packets are decoded (the slow part).
+    """
+    from drivers.session import messages
     from drivers.session.reader import SessionReader
 
     with SessionReader(path) as session:
         frames = list(session.frames())
-        decoded = list(decode_packets(session.packets()))
+        total = session.topic_counts().get(messages.EVENTS_TOPIC, 0)
+        decoded = []
+        for k, item in enumerate(decode_packets(session.packets()), 1):
+            decoded.append(item)
+            if progress is not None and (k % 20 == 0 or k == total):
+                progress(k, total)
         records = session.sync_marker_records()
     if not frames:
         raise CalibrationError(f"{path}: the session has no RS frames")
@@ -235,7 +244,7 @@ def line_time_from_readout(data: SessionData) -> LineTimeResult | None:
 
 def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: BoardSpec | None = None,
                   method: str = "ransac", channel: int | None = None,
-                  known_homography: np.ndarray | None = None) -> RigCalibration:
+                  known_homography: np.ndarray | None = None, progress=None) -> RigCalibration:
     """Everything `rig calibrate all` does, in the order the steps need each other.
 
     1. Sync from trigger edges, else a coarse sync from content (host clock, LED bands: ms to 0.2 ms).
@@ -246,10 +255,14 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
        goes into the clock.
     4. With triggers: the line time from the LED; without an LED, the readout records' (with a warning).
     A part the session does not allow is left out with a warning (the rest is still calibrated);
-    only a session that allows no sync at all raises.
+    only a session that allows no sync at all raises. `progress(done, 4)`, if given, is called as
+    each of the four steps starts and when all are done.
     """
+    step = progress or (lambda done, total: None)
     result = RigCalibration()
+    step(0, 4)
     sync = calibrate_sync(data, channel=channel, homography_event_to_rs=known_homography)
+    step(1, 4)
     homography_matrix = known_homography
     if "homography" in parts or (sync.method != SyncMethod.TRIGGERS and known_homography is None):
         try:
@@ -261,6 +274,7 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
             result.warnings.append(f"no homography from this session ({error})")
     if sync.method == SyncMethod.CONTENT and homography_matrix is not None:
         sync = calibrate_sync(data, homography_event_to_rs=homography_matrix)
+    step(2, 4)
     led_times, _ = split_bursts(data.cd)["led"]
     has_led = len(led_times) >= 4
     line = None
@@ -274,6 +288,7 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
             result.sources["line_time"] = f"LED: {line.edges_used} band edges against LED edges"
         except CalibrationError as error:
             result.warnings.append(f"no line time from the LED ({error})")
+    step(3, 4)
     if line is None and "line_time" in parts:
         line = line_time_from_readout(data)
         if line is None:
@@ -289,6 +304,7 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
         sync = dataclasses.replace(sync, markers=marker_report(sync, data.markers, data.frames))
     result.sync, result.line = sync, line
     result.sources["sync"] = _sync_source(sync)
+    step(4, 4)
     return result
 
 

@@ -151,3 +151,17 @@ def test_train_and_evaluate_commands_show_bars(tmp_path, tiny_model_path, capsys
     monkeypatch.setattr(sys, "argv", [*argv, "--quiet"])
     evaluate.main()
     assert capsys.readouterr().err == ""
+
+
+def test_calibrate_shows_event_packets_then_steps(tmp_path, capsys, every_update):
+    session, calib = tmp_path / "s.mcap", tmp_path / "calib.json"
+    assert main(["simulate", "--out", str(session), "--duration", "0.3", *SMALL]) == 0
+    capsys.readouterr()
+    assert main(["calibrate", "sync", str(session), "--out", str(calib), "--no-plots"]) == 0
+    out = capsys.readouterr()
+    packets, steps = _lines(out.err, "reading events"), _lines(out.err, "calibrating")
+    assert packets and packets[-1][0] == packets[-1][1] and packets[-1][2] == "packet"
+    assert steps and steps[-1] == ("4", "4", "step")
+    assert "sync (triggers)" in out.out and "reading events" not in out.out  # bars on stderr only
+    assert main(["--quiet", "calibrate", "sync", str(session), "--out", str(calib), "--no-plots"]) == 0
+    assert capsys.readouterr().err == ""

@@ -56,13 +56,16 @@ def run_board(args: argparse.Namespace) -> int:
 def run_step(args: argparse.Namespace) -> int:
     from calib import calibrate as cal
     from calib.homography import BoardSpec
+    from rig import progress
 
-    data = cal.load_session_data(args.session)
+    with progress.Tracker("reading events", unit="packet") as bar:
+        data = cal.load_session_data(args.session, progress=bar)
     existing = cal.existing_calibration(args.out, data)  # refused now if it is another rig's, not after the work
     parts = cal.PARTS if args.step == "all" else (args.step.replace("-", "_"),)
-    result = cal.calibrate_rig(data, parts=parts, board=BoardSpec.parse(args.board), method=args.method,
-                               channel=args.channel,
-                               known_homography=existing.homography_event_to_rs if existing else None)
+    with progress.Tracker("calibrating", unit="step") as bar:
+        result = cal.calibrate_rig(data, parts=parts, board=BoardSpec.parse(args.board), method=args.method,
+                                   channel=args.channel, progress=bar,
+                                   known_homography=existing.homography_event_to_rs if existing else None)
     for warning in result.warnings:
         print(f"warning: {warning}")
     sync, line, homography = result.sync, result.line, result.homography
