@@ -126,10 +126,14 @@ def test_homography_meets_the_target_with_the_mirror_flip(calibration_session):
 
 
 # Issue 21's targets without a trigger wire, on rigs no other test uses (fixed seeds of their own):
-# drift up to +-50 ppm, event sensors from 640x360 to 1280x720, RS line times from 10 to 50 us.
+# drift up to +-50 ppm, event sensors from 640x360 to 1280x720, RS line times from 10 to 50 us. The
+# short line times are the hard ones for the line time: a 3.6 ms readout (10 us) catches one or two
+# LED edges per frame, so the LED phase's ~25 edges must cover the rows between them.
 NO_WIRE_RIGS = [pytest.param(2, -20.0, 40.0, (640, 360), id="-20ppm-40us-640x360"),
                 pytest.param(13, -50.0, 26.0, (1280, 720), id="-50ppm-26us-1280x720"),
-                pytest.param(29, 50.0, 50.0, (960, 540), id="+50ppm-50us-960x540")]
+                pytest.param(29, 50.0, 50.0, (960, 540), id="+50ppm-50us-960x540"),
+                pytest.param(37, 30.0, 10.0, (640, 360), id="+30ppm-10us-640x360"),
+                pytest.param(17, -50.0, 15.0, (1280, 720), id="-50ppm-15us-1280x720")]
 
 
 @pytest.mark.parametrize("seed, drift_ppm, line_us, event_size", NO_WIRE_RIGS)
@@ -353,6 +357,28 @@ def test_light_step_fit_survives_missed_and_spurious_steps():
     mid = 4.5e6
     assert abs(scale * mid + offset - (truth_scale * mid + truth_offset)) < 5
     assert not kept[::9].any() and not kept[5::13].any()
+
+
+def test_light_step_fit_weights_each_kind_by_its_own_spread():
+    # A 10 us session: 30 tight LED edges over the rows in its last second, and 6 board blinks over
+    # 6 s, each 3 us off, at the top and bottom rows. Unweighted, the board steps lean the line time.
+    from calib.light_steps import RSSteps, fit_light_steps
+
+    rng = np.random.default_rng(8)
+    line, truth_scale, truth_offset = 10.0, 1 - 20e-6, 2_000_000.0
+    led_rows, board_rows = rng.uniform(15, 345, 30), np.array([20.0, 25.0, 30.0, 330.0, 335.0, 340.0])
+    rows = np.r_[led_rows, board_rows]
+    t_rs = np.r_[rng.uniform(6.0e6, 7.0e6, 30), np.linspace(0.5e6, 5.5e6, 6)]
+    kind = np.r_[np.ones(30, int), np.zeros(6, int)]
+    steps = RSSteps(base_us=t_rs - line * rows, row=rows, polarity=rng.integers(0, 2, 36), frame=np.arange(36),
+                    y=rows, x_lo=np.zeros(36), x_hi=np.full(36, 639.0))
+    error = np.r_[rng.normal(0, 0.3, 30), np.array([3.0, 3.0, 3.0, -3.0, -3.0, -3.0])]
+    event_us = (t_rs - truth_offset + error) / truth_scale
+    plain = fit_light_steps(steps, event_us, 10.0, fit_line_time=True)[2]
+    weighted = fit_light_steps(steps, event_us, 10.0, fit_line_time=True, groups=kind)[2]
+    assert abs(plain / line - 1) > 5e-4  # what the weighting is for
+    print(f"\nline time: {plain / line - 1:+.4%} unweighted, {weighted / line - 1:+.4%} weighted by kind")
+    assert abs(weighted / line - 1) < 2e-4 < abs(plain / line - 1) / 3
 
 
 def test_irregular_blink_edges_fall_at_every_phase_of_the_frames():
