@@ -30,8 +30,8 @@ __all__ = ["CALIBRATION_RIG", "DEMO_RIG", "calibration_errors", "run_demo"]
 # The simulated rig: a 640x360 RS camera at 20 fps (14.4 ms readout) and a slightly wider-angle,
 # mirrored, rotated event sensor on a drifting clock (the defaults of `drivers.sim`).
 DEMO_RIG = SimConfig(seed=7)
-# The board's six 1 s poses, then 0.5 s of LED: ten frames, about 60 band edges for the line time (20 frames
-# gave 115 edges and a line time 0.0002% from the truth; the demo needs 0.2%).
+# The board's six 1 s poses, then 0.5 s of LED: ten frames, about 60 band edges for the line time (0.003% from
+# the truth; the demo needs 0.2%).
 CALIBRATION_SECONDS = 6.5
 # The calibration session's rig: the demo rig with a short exposure (sharp board, LED bands).
 CALIBRATION_RIG = dataclasses.replace(DEMO_RIG, scene=SceneConfig(name="calibration"),
