@@ -59,7 +59,9 @@ def test_sync_needs_triggers_that_match_frames():
         sync_from_triggers(frames_ns, np.arange(20), triggers)
 
 
-@pytest.mark.parametrize("scene, speed, seconds, fine_limit_us", [("objects", 400, 2.0, 3000),
+# Slow motion: "a few ms at worst" (refine_sync_per_pixel); 3.2 ms here since the objects are cut from the
+# background's own texture (less contrast at their edges than the other photographs they were cut from before).
+@pytest.mark.parametrize("scene, speed, seconds, fine_limit_us", [("objects", 400, 2.0, 4000),
                                                                      ("translate", 1500, 1.0, 1000)])
 def test_content_based_sync_without_triggers(scene, speed, seconds, fine_limit_us):
     config = SimConfig(rs=RSCameraConfig(width=320, height=180), events=EventCameraConfig(width=320, height=180),

@@ -167,12 +167,18 @@ class _RecordingBar:
 
     def __call__(self, status) -> None:
         done = status.elapsed_s if self.live else (status.frames or 0)
+        self.bar.set_postfix_str(status.postfix(), refresh=False)  # before the update, which draws the line
         self.bar.update(min(done, self.bar.total or done) - self.bar.n)
-        self.bar.set_postfix_str(status.postfix(), refresh=False)
 
     def close(self, result=None) -> None:
-        if result is not None and not self.live:
-            self.bar.update(result.frames.items - self.bar.n)
+        if result is not None:  # the final figures, also for a recording shorter than one status period
+            from rig.recorder import RecordingStatus
+
+            self.bar.set_postfix_str(RecordingStatus(
+                elapsed_s=result.wall_s, frames=result.frames.items, events=result.events.events,
+                drops=(result.frames.dropped, result.events.dropped)).postfix(), refresh=False)
+            if not self.live:
+                self.bar.update(result.frames.items - self.bar.n)
         self.bar.close()
 
 
