@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +20,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from drivers.errors import RigError
 from inference.dataset import Sample, crop_sample
+from inference.errors import ModelError
 from inference.features import as_tensor, network_inputs
 from inference.network import EvUnroll, EvUnrollConfig
 from inference.progress import Tracker, set_quiet
@@ -145,7 +148,11 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
         state = saved["state"]
     elif init is not None:
         weights, state["init"] = _starting_weights(init)
-        model.load_state_dict(weights)
+        try:
+            model.load_state_dict(weights)
+        except RuntimeError:  # torch lists every mismatched tensor over many lines
+            raise ModelError(f"{init}: its weights are not those of a width {config.width}, depth {config.depth} "
+                             "EvUnroll (give --width and --depth of the model it came from)") from None
     samples = load_samples(data)
     state["samples"] = len(samples)
     started = time.perf_counter() - state.get("seconds", 0.0)  # wall time accumulates across resumes
@@ -199,7 +206,9 @@ def _starting_weights(init: Path) -> tuple[dict, dict]:
     whose card.json beside it tells what its training cost.
     """
     try:
-        start = torch.load(init, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns before it hands an exported model to torch.jit.load
+            warnings.simplefilter("ignore", UserWarning)
+            start = torch.load(init, map_location="cpu", weights_only=True)
     except Exception:  # noqa: BLE001 - not a checkpoint: try it as an exported model
         start = None
     if isinstance(start, dict) and "model" in start:
@@ -212,7 +221,9 @@ def _starting_weights(init: Path) -> tuple[dict, dict]:
         try:
             weights = network_from_torchscript(init).state_dict()
         except Exception as error:  # noqa: BLE001 - torch's message for a file that is neither
-            raise ValueError(f"{init}: neither a training checkpoint nor a TorchScript model ({error})") from None
+            raise ModelError(f"{init}: neither a training checkpoint nor a TorchScript model "
+                             f"({str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__})"
+                             ) from None
         card_path = init.with_suffix(".card.json")
         training = json.loads(card_path.read_text()).get("training", {}) if card_path.is_file() else {}
         steps, seconds = training.get("steps", 0), training.get("wall_s") or 0.0
@@ -268,8 +279,11 @@ def main() -> None:
                          crop=args.crop, device=args.device,
                          **({"steps_per_stage": tuple(args.steps)} if args.steps else {}))
     set_quiet(args.quiet)
-    with Tracker("training", unit="step") as bar:
-        path = train(args.data, args.out, config, init=args.init, log=bar.write, progress=bar)
+    try:
+        with Tracker("training", unit="step") as bar:
+            path = train(args.data, args.out, config, init=args.init, log=bar.write, progress=bar)
+    except (RigError, FileNotFoundError) as error:  # a bad --init or --data: one line, no traceback
+        raise SystemExit(f"inference.train: {error}") from None
     print(json.dumps({"checkpoint": str(path)}))
 
 

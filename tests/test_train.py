@@ -81,3 +81,20 @@ def test_unroller_refuses_bad_model_files(tmp_path):
         Unroller.load(bad)
     with pytest.raises(ModelError, match="no such file"):
         Unroller.load(tmp_path / "absent.pt")
+
+
+def test_a_bad_init_file_is_one_line(tmp_path, monkeypatch):
+    import sys
+
+    import pytest
+
+    from inference import train as train_module
+
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"junk")
+    monkeypatch.setattr(sys, "argv", ["inference.train", "--data", str(tmp_path), "--out", str(tmp_path / "run"),
+                                      "--init", str(bad), "-q"])
+    with pytest.raises(SystemExit) as exited:
+        train_module.main()
+    message = str(exited.value.code)
+    assert message.startswith(f"inference.train: {bad}: neither a training checkpoint") and "\n" not in message
