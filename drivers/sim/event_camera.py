@@ -194,7 +194,8 @@ class EventSimulator:
         self._c_pos = np.maximum(self._rng.normal(config.c_pos, config.c_sigma, shape), 0.05).astype(np.float32)
         self._c_neg = np.maximum(self._rng.normal(config.c_neg, config.c_sigma, shape), 0.05).astype(np.float32)
         self._t = t_start
-        self._log = self._to_log(self._render(t_start))
+        self._last_view = (None, None)
+        self._log = self._render(t_start)
         self._ref = self._log.copy()
         self._last = np.full(shape, -np.inf)
         self._dt = config.dt_min_us * 1e-6
@@ -204,23 +205,27 @@ class EventSimulator:
         self._hot = self._rng.choice(config.width * config.height, n_hot, replace=False) if n_hot else None
 
     def _render(self, t: float) -> np.ndarray:
-        img = self.scene.render_view(self.rs_from_event, (self.config.width, self.config.height), t)
-        if img.ndim == 3:
-            img = img @ np.array([0.2126, 0.7152, 0.0722], np.float32)
-        return np.ascontiguousarray(img, np.float32)
+        return self._to_log(self.scene.render_view(self.rs_from_event, (self.config.width, self.config.height), t))
 
-    @staticmethod
-    def _to_log(img: np.ndarray) -> np.ndarray:
-        return cv2.log(img + np.float32(_LOG_EPS))  # OpenCV's SIMD log: the hot spot of each step
+    def _to_log(self, img: np.ndarray) -> np.ndarray:
+        """Log intensity of a rendered view; the same array again for the same (unchanged) view."""
+        if img is self._last_view[0]:
+            return self._last_view[1]
+        gray = img @ np.array([0.2126, 0.7152, 0.0722], np.float32) if img.ndim == 3 else img
+        log = cv2.log(np.ascontiguousarray(gray, np.float32) + np.float32(_LOG_EPS))  # OpenCV's SIMD log
+        self._last_view = (img, log)
+        return log
 
     def _log_image(self, t: float) -> tuple[np.ndarray, float]:
         """Log intensity at t and its largest change since the last sample."""
-        new = self._to_log(self._render(t))
+        new = self._render(t)
+        if new is self._log:  # nothing in view moved or changed brightness
+            return new, 0.0
         return new, float(cv2.minMaxLoc(cv2.absdiff(new, self._log))[1])
 
     def log_intensity(self, t: float) -> np.ndarray:
         """The event camera's log intensity at time t (for checks)."""
-        return self._to_log(self._render(t))
+        return self._render(t)
 
     @property
     def contrast_thresholds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -263,6 +268,11 @@ class EventSimulator:
         t_prev = self._t
         while True:
             buf = self._buffers
+            if new is self._log:
+                # The same view as the last sample: every reference already sits within a threshold
+                # of it (each step leaves it so), so no pixel can cross one. Only noise fires.
+                n = 0
+                break
             n = _emit_crossings(self._log, new, self._ref, self._c_pos, self._c_neg, self._last, t_prev, t_new,
                                 cfg.refractory_us * 1e-6, buf.x, buf.y, buf.p, buf.t)
             if n >= 0:

@@ -23,9 +23,10 @@ __all__ = ["BladeLayer", "Scene", "TextureLayer"]
 
 Motion = SmoothMotion | PoseSequence
 Modulation = Blink | Constant | Gate
-# What a layer contributes: colour, alpha (None = opaque) and the (x, y) offset of that patch;
-# None when the layer is entirely outside the view.
-Part = tuple[np.ndarray, np.ndarray | None, tuple[int, int]] | None
+# What a layer contributes: colour before its brightness, the brightness (a number, or one per row),
+# alpha (None = opaque) and the (x, y) offset of that patch; None when the layer is outside the view.
+# Colour and alpha stay unscaled so that a layer held still hands back the very same arrays.
+Part = tuple[np.ndarray, np.float32 | np.ndarray, np.ndarray | None, tuple[int, int]] | None
 
 
 def _bounding_box(view_from_texture: np.ndarray, shape: tuple[int, ...], size: tuple[int, int]):
@@ -43,6 +44,28 @@ def _bounding_box(view_from_texture: np.ndarray, shape: tuple[int, ...], size: t
     return x0, y0, x1 - x0, y1 - y0
 
 
+class _LastWarp:
+    """The last warp of a layer for each output grid, reused while the layer's mapping stays the same.
+
+    A board between pose switches, a wall or an LED stripe holds still while only its brightness
+    changes: without this the event camera re-warped them at every sample (most of a calibration
+    session's simulation time). The result is the same computation's, so rendering is unchanged.
+    One slot per grid (RS rows, event sensor, truth), each a tuple swapped whole: safe for the
+    simulator's threads, which render different grids.
+    """
+
+    def __init__(self) -> None:
+        self._slots: dict = {}
+
+    def get(self, grid, mapping: bytes, warp):
+        slot = self._slots.get(grid)
+        if slot is not None and slot[0] == mapping:
+            return slot[1]
+        result = warp()
+        self._slots[grid] = (mapping, result)
+        return result
+
+
 @dataclass(frozen=True)
 class TextureLayer:
     """A texture (with optional alpha for a foreground object) carried by a motion."""
@@ -51,6 +74,7 @@ class TextureLayer:
     motion: Motion
     alpha: np.ndarray | None = None  # (h, w) in [0, 1]; None = opaque everywhere (a background)
     modulation: Modulation = field(default_factory=Constant)
+    _warps: _LastWarp = field(default_factory=_LastWarp, init=False, repr=False, compare=False)
 
     def _sample(self, image: np.ndarray, map_x: np.ndarray, map_y: np.ndarray, border: int) -> np.ndarray:
         return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=border, borderValue=0)
@@ -58,16 +82,20 @@ class TextureLayer:
     def rows(self, xs: np.ndarray, ys: np.ndarray, row_times: np.ndarray) -> Part:
         """Colour and alpha on the grid (xs (W,), ys (H,)) with row r at row_times[r]."""
         inv = np.linalg.inv(self.motion.matrices(row_times))  # image -> texture, one per row
-        x = xs[None, :]
-        y = ys[:, None]
-        den = inv[:, 2, 0, None] * x + inv[:, 2, 1, None] * y + inv[:, 2, 2, None]
-        map_x = ((inv[:, 0, 0, None] * x + inv[:, 0, 1, None] * y + inv[:, 0, 2, None]) / den).astype(np.float32)
-        map_y = ((inv[:, 1, 0, None] * x + inv[:, 1, 1, None] * y + inv[:, 1, 2, None]) / den).astype(np.float32)
-        color = self._sample(self.texture, map_x, map_y, cv2.BORDER_REFLECT_101)
-        gain = self.modulation.gains(row_times).astype(np.float32)
-        color = color * (gain[:, None, None] if color.ndim == 3 else gain[:, None])
-        alpha = None if self.alpha is None else self._sample(self.alpha, map_x, map_y, cv2.BORDER_CONSTANT)
-        return color, alpha, (0, 0)
+
+        def warp() -> tuple[np.ndarray, np.ndarray | None]:
+            x = xs[None, :]
+            y = ys[:, None]
+            den = inv[:, 2, 0, None] * x + inv[:, 2, 1, None] * y + inv[:, 2, 2, None]
+            map_x = ((inv[:, 0, 0, None] * x + inv[:, 0, 1, None] * y + inv[:, 0, 2, None]) / den).astype(np.float32)
+            map_y = ((inv[:, 1, 0, None] * x + inv[:, 1, 1, None] * y + inv[:, 1, 2, None]) / den).astype(np.float32)
+            color = self._sample(self.texture, map_x, map_y, cv2.BORDER_REFLECT_101)
+            alpha = None if self.alpha is None else self._sample(self.alpha, map_x, map_y, cv2.BORDER_CONSTANT)
+            return color, alpha
+
+        grid = ("rows", xs.tobytes(), ys.tobytes())
+        color, alpha = self._warps.get(grid, inv.tobytes(), warp)
+        return color, self.modulation.gains(row_times).astype(np.float32), alpha, (0, 0)
 
     def view(self, view_to_image: np.ndarray, size: tuple[int, int], t: float) -> Part:
         """Colour and alpha on a (width, height) grid whose pixels map to image px by `view_to_image`.
@@ -75,20 +103,27 @@ class TextureLayer:
         A foreground object is only warped inside its bounding box: the returned part says where.
         """
         texture_from_view = np.linalg.inv(self.motion.matrices(np.array([t]))[0]) @ view_to_image
-        x0, y0, w, h = 0, 0, size[0], size[1]
-        if self.alpha is not None:
-            box = _bounding_box(np.linalg.inv(texture_from_view), self.alpha.shape, size)
-            if box is None:
-                return None
-            x0, y0, w, h = box
-            texture_from_view = texture_from_view @ np.array([[1.0, 0, x0], [0, 1, y0], [0, 0, 1]])
-        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-        color = cv2.warpPerspective(self.texture, texture_from_view, (w, h), flags=flags,
-                                    borderMode=cv2.BORDER_REFLECT_101)
-        color = color * np.float32(self.modulation.gains(np.array([t]))[0])
-        alpha = None if self.alpha is None else cv2.warpPerspective(
-            self.alpha, texture_from_view, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        return color, alpha, (x0, y0)
+
+        def warp() -> Part:
+            x0, y0, w, h = 0, 0, size[0], size[1]
+            matrix = texture_from_view
+            if self.alpha is not None:
+                box = _bounding_box(np.linalg.inv(matrix), self.alpha.shape, size)
+                if box is None:
+                    return None
+                x0, y0, w, h = box
+                matrix = matrix @ np.array([[1.0, 0, x0], [0, 1, y0], [0, 0, 1]])
+            flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+            color = cv2.warpPerspective(self.texture, matrix, (w, h), flags=flags, borderMode=cv2.BORDER_REFLECT_101)
+            alpha = None if self.alpha is None else cv2.warpPerspective(
+                self.alpha, matrix, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            return color, alpha, (x0, y0)
+
+        part = self._warps.get(("view", tuple(size), view_to_image.tobytes()), texture_from_view.tobytes(), warp)
+        if part is None:
+            return None
+        color, alpha, offset = part
+        return color, np.float32(self.modulation.gains(np.array([t]))[0]), alpha, offset
 
     def max_speed(self, image_size: tuple[int, int]) -> float:
         return self.motion.max_speed(image_size)
@@ -124,12 +159,12 @@ class BladeLayer:
     def rows(self, xs: np.ndarray, ys: np.ndarray, row_times: np.ndarray) -> Part:
         r, theta = self._polar(xs[None, :], ys[:, None])
         alpha = self._alpha(r, theta, np.asarray(row_times)[:, None])
-        return np.full_like(alpha, self.value), alpha, (0, 0)
+        return np.full_like(alpha, self.value), np.float32(1.0), alpha, (0, 0)
 
     def view(self, view_to_image: np.ndarray, size: tuple[int, int], t: float) -> Part:
         r, theta = _view_polar(self, view_to_image.tobytes(), size)
         alpha = self._alpha(r, theta, np.float64(t))
-        return np.full_like(alpha, self.value), alpha, (0, 0)
+        return np.full_like(alpha, self.value), np.float32(1.0), alpha, (0, 0)
 
     def max_speed(self, image_size: tuple[int, int]) -> float:
         return 2 * np.pi * abs(self.rev_per_s) * self.radius
@@ -169,6 +204,17 @@ def _view_polar(blade: BladeLayer, matrix: bytes, size: tuple[int, int]) -> tupl
 Layer = TextureLayer | BladeLayer
 
 
+def _same_parts(old: list[Part], new: list[Part]) -> bool:
+    """Whether two renders' layers are the very same arrays at the same brightness (nothing changed)."""
+    for a, b in zip(old, new, strict=True):
+        if a is None or b is None:
+            if a is not b:
+                return False
+        elif a[0] is not b[0] or a[2] is not b[2] or a[3] != b[3] or not np.array_equal(a[1], b[1]):
+            return False
+    return True
+
+
 @dataclass(frozen=True)
 class Scene:
     """Layers back to front over an RS image of `size` = (width, height); the first is opaque.
@@ -180,6 +226,7 @@ class Scene:
     layers: tuple[Layer, ...]
     name: str = "custom"
     params: dict = field(default_factory=dict)
+    _last_views: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def channels(self) -> int:
@@ -187,11 +234,15 @@ class Scene:
         return 3 if isinstance(first, TextureLayer) and first.texture.ndim == 3 else 1
 
     def _composite(self, parts: list[Part]) -> np.ndarray:
-        out = parts[0][0].astype(np.float32, copy=True)
-        for part in parts[1:]:
+        out = None
+        for part in parts:
             if part is None:
                 continue
-            color, alpha, (x0, y0) = part
+            color, gain, alpha, (x0, y0) = part
+            color = color * (gain if np.ndim(gain) == 0 else (gain[:, None, None] if color.ndim == 3 else gain[:, None]))
+            if out is None:  # the first layer is opaque and covers the view
+                out = color.astype(np.float32, copy=False)
+                continue
             h, w = alpha.shape
             region = out[y0:y0 + h, x0:x0 + w]
             a = alpha[..., None] if out.ndim == 3 else alpha
@@ -207,8 +258,20 @@ class Scene:
         return self._composite([layer.rows(xs, ys, row_times) for layer in self.layers])
 
     def render_view(self, view_to_image: np.ndarray, size: tuple[int, int], t: float) -> np.ndarray:
-        """(height, width[, 3]) image of another camera whose pixel (u, v) sees image point view_to_image (u, v)."""
-        return self._composite([layer.view(view_to_image, size, t) for layer in self.layers])
+        """(height, width[, 3]) image of another camera whose pixel (u, v) sees image point view_to_image (u, v).
+
+        Read-only: while nothing in view moves or changes brightness, the same image object comes back
+        (the event simulator then knows, without comparing pixels, that no event can fire).
+        """
+        parts = [layer.view(view_to_image, size, t) for layer in self.layers]
+        grid = (tuple(size), view_to_image.tobytes())
+        last = self._last_views.get(grid)
+        if last is not None and _same_parts(last[0], parts):
+            return last[1]
+        image = self._composite(parts)
+        image.flags.writeable = False
+        self._last_views[grid] = (parts, image)
+        return image
 
     def render(self, t: float) -> np.ndarray:
         """The global-shutter image at time t on the RS grid (the ground truth)."""
