@@ -27,10 +27,16 @@ __all__ = [
     "EventPacket",
     "EventSource",
     "FrameSource",
+    "LUMA_WEIGHTS",
     "ReadoutDirection",
     "RSFrame",
     "decode_packets",
 ]
+
+
+# Rec. 709 luma of linear RGB: how a mono sensor (the event camera) and our scores see a colour image.
+LUMA_WEIGHTS = np.float32([0.2126, 0.7152, 0.0722])
+LUMA_WEIGHTS.flags.writeable = False
 
 
 class ReadoutDirection(StrEnum):

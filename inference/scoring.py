@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from drivers.interface import LUMA_WEIGHTS
 from inference.windows import TRUTH_TOLERANCE, Corrected
 
 __all__ = ["SCORE_KEYS", "psnr", "score_frame"]
@@ -24,7 +25,7 @@ def psnr(image: np.ndarray, truth: np.ndarray) -> float:
 
 def _luma(image_u8: np.ndarray) -> np.ndarray:
     unit = image_u8.astype(np.float64) / 255.0
-    return unit if unit.ndim == 2 else unit @ np.array([0.2126, 0.7152, 0.0722])
+    return unit if unit.ndim == 2 else unit @ LUMA_WEIGHTS
 
 
 def _nearest_truth(truth, t_ns: float, tolerance_ns: float) -> np.ndarray | None:
@@ -46,7 +47,7 @@ def score_frame(result: Corrected) -> dict:
         reference = _nearest_truth(window.truth, t * 1000.0, tolerance_ns)
         if reference is not None:
             if reference.ndim == 3:  # colour truth is scored on luma, as the RS input and GS frames are
-                reference = reference @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+                reference = reference @ LUMA_WEIGHTS
             ref = np.clip(reference, 0, 1).astype(np.float64)
             rs_l, gs_l = _luma(window.rs), _luma(gs)
             scores.append((psnr(rs_l, ref), psnr(gs_l, ref), structural_similarity(rs_l, ref, data_range=1.0),

@@ -17,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from drivers.interface import LUMA_WEIGHTS
 from drivers.session import messages
 from drivers.session.reader import SessionReader
 from inference.sinks import gs_png_path
@@ -48,7 +49,7 @@ def _rgb(image: np.ndarray) -> np.ndarray:
 
 
 def _luma(image: np.ndarray) -> np.ndarray:
-    return _rgb(image).astype(np.float32) @ np.float32([0.2126, 0.7152, 0.0722]) / 255.0
+    return _rgb(image).astype(np.float32) @ LUMA_WEIGHTS / 255.0
 
 
 def truth_u8(truth: np.ndarray) -> np.ndarray:

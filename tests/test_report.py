@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from calib.calibration import save
+from drivers.interface import LUMA_WEIGHTS
 from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig
 from inference.dataset import true_calibration
 from inference.video import VideoWriter
@@ -81,7 +82,7 @@ def test_city_scene_leans_under_rolling_shutter():
     rs = render_rs_image(scene, config, 0.1)
     truth = scene.render(0.1 + 45 * line_s + 100e-6)  # row 45's mid-exposure: the GS moment it agrees with
     assert rs.shape == (90, 160, 3) and np.ptp(rs[..., 0] - rs[..., 2]) > 0.3  # colour
-    luma = np.float32([0.2126, 0.7152, 0.0722])
+    luma = LUMA_WEIGHTS
     shifts, expected = [], []
     for top in (15, 30, 55, 65):
         band = slice(top, top + 10)
@@ -156,7 +157,7 @@ def test_comparison_panel_takes_colour_or_luma_truth():
     rng = np.random.default_rng(0)
     rs = rng.integers(0, 256, (64, 96, 3), np.uint8)
     colour = rng.random((64, 96, 3), np.float32)
-    for truth, label in ((colour, "GS truth"), (colour @ np.float32([0.2126, 0.7152, 0.0722]), "GS truth (luma)")):
+    for truth, label in ((colour, "GS truth"), (colour @ LUMA_WEIGHTS, "GS truth (luma)")):
         item = ComparisonFrame(0, 0, 0.0, rs, rs, truth_u8(truth))
         assert truth_label(item) == label
         panel = comparison_panel(item, (8, 8, 48, 32))

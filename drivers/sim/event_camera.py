@@ -205,14 +205,15 @@ class EventSimulator:
         self._hot = self._rng.choice(config.width * config.height, n_hot, replace=False) if n_hot else None
 
     def _render(self, t: float) -> np.ndarray:
-        return self._to_log(self.scene.render_view(self.rs_from_event, (self.config.width, self.config.height), t))
+        # The sensor is mono: a colour scene is rendered in luma straight away.
+        view = self.scene.luma.render_view(self.rs_from_event, (self.config.width, self.config.height), t)
+        return self._to_log(view)
 
     def _to_log(self, img: np.ndarray) -> np.ndarray:
         """Log intensity of a rendered view; the same array again for the same (unchanged) view."""
         if img is self._last_view[0]:
             return self._last_view[1]
-        gray = img @ np.array([0.2126, 0.7152, 0.0722], np.float32) if img.ndim == 3 else img
-        log = cv2.log(np.ascontiguousarray(gray, np.float32) + np.float32(_LOG_EPS))  # OpenCV's SIMD log
+        log = cv2.log(np.ascontiguousarray(img, np.float32) + np.float32(_LOG_EPS))  # OpenCV's SIMD log
         self._last_view = (img, log)
         return log
 

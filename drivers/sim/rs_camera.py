@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.interface import ReadoutDirection
+from drivers.interface import LUMA_WEIGHTS, ReadoutDirection
 from drivers.sim.scene import Scene
 
 __all__ = ["RSCameraConfig", "render_rs_image", "to_sensor_counts"]
@@ -92,7 +92,7 @@ def to_sensor_counts(image: np.ndarray, config: RSCameraConfig, rng: np.random.G
     if config.pixel_format in ("rgb8", "bayer_rggb8") and image.ndim == 2:
         image = np.repeat(image[..., None], 3, axis=2)
     if config.pixel_format in ("mono8", "mono16") and image.ndim == 3:
-        image = image @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+        image = image @ LUMA_WEIGHTS
     signal = np.clip(image, 0, 1)
     if config.full_well_e > 0:
         electrons = signal * config.full_well_e

@@ -10,6 +10,7 @@ intensity. Two ways to render, both exact for the motion model:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 
@@ -17,6 +18,7 @@ import cv2
 import numba as nb
 import numpy as np
 
+from drivers.interface import LUMA_WEIGHTS
 from drivers.sim.motion import Blink, Constant, Gate, PoseSequence, SmoothMotion
 
 __all__ = ["BladeLayer", "Scene", "TextureLayer"]
@@ -162,9 +164,12 @@ class BladeLayer:
         return np.full_like(alpha, self.value), np.float32(1.0), alpha, (0, 0)
 
     def view(self, view_to_image: np.ndarray, size: tuple[int, int], t: float) -> Part:
-        r, theta = _view_polar(self, view_to_image.tobytes(), size)
+        polar = _view_polar(self, view_to_image.tobytes(), size)
+        if polar is None:
+            return None
+        r, theta, offset = polar
         alpha = self._alpha(r, theta, np.float64(t))
-        return np.full_like(alpha, self.value), np.float32(1.0), alpha, (0, 0)
+        return np.full_like(alpha, self.value), np.float32(1.0), alpha, offset
 
     def max_speed(self, image_size: tuple[int, int]) -> float:
         return 2 * np.pi * abs(self.rev_per_s) * self.radius
@@ -191,14 +196,24 @@ def _blade_alpha(r, theta, turn, out, sector, half_width, radius, edge_px):
 
 
 @functools.lru_cache(maxsize=8)
-def _view_polar(blade: BladeLayer, matrix: bytes, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Polar coordinates about the hub of every pixel of a view: fixed, so computed once per view."""
+def _view_polar(blade: BladeLayer, matrix: bytes, size: tuple[int, int]):
+    """Polar coordinates about the hub of the view's pixels that the fan can cover, and where that box is.
+
+    Fixed for a view, so computed once; None when the fan is outside it. Outside the box the blades'
+    alpha is 0, so rendering only the box gives the same image for less work.
+    """
     view_to_image = np.frombuffer(matrix, np.float64).reshape(3, 3)
     u, v = np.meshgrid(np.arange(size[0], dtype=np.float64), np.arange(size[1], dtype=np.float64))
     den = view_to_image[2, 0] * u + view_to_image[2, 1] * v + view_to_image[2, 2]
     x = (view_to_image[0, 0] * u + view_to_image[0, 1] * v + view_to_image[0, 2]) / den
     y = (view_to_image[1, 0] * u + view_to_image[1, 1] * v + view_to_image[1, 2]) / den
-    return blade._polar(x, y)
+    r, theta = blade._polar(x, y)
+    rows, cols = np.nonzero(r < blade.radius + blade.edge_px)
+    if not len(rows):
+        return None
+    y0, y1, x0, x1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+    return (np.ascontiguousarray(r[y0:y1, x0:x1]), np.ascontiguousarray(theta[y0:y1, x0:x1]),
+            (int(x0), int(y0)))
 
 
 Layer = TextureLayer | BladeLayer
@@ -239,7 +254,9 @@ class Scene:
             if part is None:
                 continue
             color, gain, alpha, (x0, y0) = part
-            color = color * (gain if np.ndim(gain) == 0 else (gain[:, None, None] if color.ndim == 3 else gain[:, None]))
+            if np.ndim(gain):  # one brightness per row
+                gain = gain[:, None, None] if color.ndim == 3 else gain[:, None]
+            color = color * gain
             if out is None:  # the first layer is opaque and covers the view
                 out = color.astype(np.float32, copy=False)
                 continue
@@ -272,6 +289,20 @@ class Scene:
         image.flags.writeable = False
         self._last_views[grid] = (parts, image)
         return image
+
+    @functools.cached_property
+    def luma(self) -> Scene:
+        """This scene in Rec. 709 luma, for a mono sensor (the event camera).
+
+        Warping, brightness and blending are all linear, so it renders the luma of the colour image
+        (to float rounding) for a third of the work. A mono scene is its own luma.
+        """
+        if self.channels == 1:
+            return self
+        layers = tuple(dataclasses.replace(layer, texture=np.ascontiguousarray(layer.texture @ LUMA_WEIGHTS))
+                       if isinstance(layer, TextureLayer) and layer.texture.ndim == 3 else layer
+                       for layer in self.layers)
+        return Scene(size=self.size, layers=layers, name=self.name, params=self.params)
 
     def render(self, t: float) -> np.ndarray:
         """The global-shutter image at time t on the RS grid (the ground truth)."""

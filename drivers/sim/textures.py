@@ -13,6 +13,8 @@ from importlib import resources
 import cv2
 import numpy as np
 
+from drivers.interface import LUMA_WEIGHTS
+
 __all__ = ["FILE_TEXTURE", "PHOTOS", "TEXTURES", "charuco_board_image", "dead_leaves", "facade", "is_texture",
            "load_texture"]
 
@@ -133,7 +135,7 @@ def load_texture(name: str, *, size: tuple[int, int] | None = None, color: bool 
         img = dead_leaves(size or (1024, 1024), seed=seed, color=color)
     elif name == "facade":
         img = facade(size or (720, 2880), seed=seed)
-        img = img if color else img @ np.float32([0.2126, 0.7152, 0.0722])
+        img = img if color else img @ LUMA_WEIGHTS
     elif name == "checker":
         img = _checker(size or (1024, 1024))
         img = np.dstack([img] * 3) if color else img
