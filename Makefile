@@ -27,6 +27,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_sim.py
 	$(PY) benchmarks/bench_record.py
 	$(PY) benchmarks/bench_correct.py
+	$(PY) benchmarks/bench_demo.py
 
 # The held-out sets and the evaluation table of the bundled model (fixed seeds: same numbers for everyone).
 evaluate: $(STAMP)
