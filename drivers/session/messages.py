@@ -11,15 +11,19 @@
 
 The two hot messages (Image, EventPacket) are a small header plus one byte array: `image_cdr` and
 `packet_cdr` serialize them with a few struct packs and one copy of the payload, byte for byte what
-mcap_ros2's generic encoder makes (a test checks), which walks the message dict field by field.
+a generic encoder makes (a test checks). The small ones (RSReadout, SyncMarker) go through
+`message_cdr`: rosbags' public CDR serializer, driven by the definitions below.
 """
 
 from __future__ import annotations
 
+import functools
 import struct
 
 import numpy as np
 from mcap.writer import MCAP0_MAGIC
+from rosbags.interfaces import Nodetype
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from drivers.interface import EventPacket, ReadoutDirection, RSFrame
 
@@ -190,6 +194,34 @@ def marker_message(label: str, host_time_ns: int, rs_time_ns: int = 0) -> dict:
 
 # --- CDR without a per-field walk, for the two messages that carry the bulk of the bytes ----------------
 _CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
+
+
+@functools.cache
+def _typestore():
+    """A rosbags type store holding exactly our definitions (no ROS distribution's types)."""
+    store = get_typestore(Stores.EMPTY)
+    for name, text in MSGDEFS.items():
+        store.register(get_types_from_msg(text, name))
+    return store
+
+
+def message_cdr(type_name: str, fields: dict) -> bytes:
+    """A message of one of `MSGDEFS`' types, given as a dict (nested dicts for nested messages), as CDR."""
+    store = _typestore()
+    return bytes(store.serialize_cdr(_message(store, type_name, fields), type_name))
+
+
+def _message(store, type_name: str, fields: dict):
+    """The rosbags message object for a dict of its fields."""
+    values = {}
+    for name, (node, detail) in store.fielddefs[type_name][1]:
+        value = fields[name]
+        if node == Nodetype.NAME:
+            value = _message(store, detail, value)
+        elif node == Nodetype.SEQUENCE and isinstance(value, bytes | bytearray | memoryview):
+            value = np.frombuffer(value, np.uint8)  # rosbags takes primitive sequences as arrays
+        values[name] = value
+    return store.types[type_name](**values)
 
 
 class _CdrHead:

@@ -36,7 +36,6 @@ from mcap.records import Chunk, ChunkIndex, MessageIndex, Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
-from mcap_ros2._dynamic import serialize_dynamic
 
 from drivers.errors import SessionError
 from drivers.interface import EventPacket, RSFrame
@@ -384,7 +383,6 @@ class SessionWriter:
         self._writer.start(profile="ros2", library=f"{SOFTWARE_VERSION} on mcap's Writer")
         self._schemas: dict[str, Schema] = {}
         self._channels: dict[str, int] = {}
-        self._encoders = {}
         for name, text in messages.MSGDEFS.items():
             data = text.encode()
             self._schemas[name] = Schema(id=self._writer.register_schema(name, SchemaEncoding.ROS2, data),
@@ -404,21 +402,13 @@ class SessionWriter:
     def _write(self, topic: str, type_name: str, data: bytes, t: int, sequence: int = 0) -> None:
         self._writer.add_message(self._channel(topic, type_name), t, data, t, sequence & 0xFFFFFFFF)
 
-    def _encode(self, type_name: str, message: dict) -> bytes:
-        """Small messages: mcap_ros2's generic CDR encoder, built once per type."""
-        encoder = self._encoders.get(type_name)
-        if encoder is None:
-            encoder = self._encoders[type_name] = serialize_dynamic(
-                type_name, messages.MSGDEFS[type_name])[type_name]
-        return encoder(message)
-
     def write_frame(self, frame: RSFrame, *, log_time_ns: int | None = None) -> None:
         # Log time is when the host got the data: one clock for every topic, so players interleave them.
         t = (frame.host_time_ns or frame.exposure_start_ns) if log_time_ns is None else log_time_ns
         image = messages.image_cdr(frame.image, frame.pixel_format, frame.exposure_start_ns, "rs")
         readout = messages.readout_message(frame)
         self._write(messages.IMAGE_TOPIC, messages.IMAGE_TYPE, image, t, frame.frame_id)
-        self._write(messages.READOUT_TOPIC, messages.READOUT_TYPE, self._encode(messages.READOUT_TYPE, readout),
+        self._write(messages.READOUT_TOPIC, messages.READOUT_TYPE, messages.message_cdr(messages.READOUT_TYPE, readout),
                     t, frame.frame_id)
 
     def write_packet(self, packet: EventPacket, *, log_time_ns: int | None = None) -> None:
@@ -439,7 +429,7 @@ class SessionWriter:
         """A sync-box pulse ("start", "stop") at a host time (time.time_ns, the clock of frames and packets),
         with the RS camera's own stamp of the edge where it gave one (0: none)."""
         message = messages.marker_message(label, host_time_ns, rs_time_ns)
-        self._write(messages.MARKER_TOPIC, messages.MARKER_TYPE, self._encode(messages.MARKER_TYPE, message),
+        self._write(messages.MARKER_TOPIC, messages.MARKER_TYPE, messages.message_cdr(messages.MARKER_TYPE, message),
                     host_time_ns)
 
     # --- compression --------------------------------------------------------------------------
