@@ -295,6 +295,25 @@ def _agreeing_anchors(anchors: tuple[np.ndarray, np.ndarray] | None, clock, rms_
     return ev[agree], rs[agree]
 
 
+def _search_windows(steps, bursts: dict, predicted: np.ndarray, window_us: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which steps are the LED's, and how far around its predicted time each step's burst is searched for (us).
+
+    A step near the LED's bursts is the LED's. Its window stays under a third of the LED's period
+    (5 ms at 200 Hz), so it holds one burst; the monitor's blinks are far apart and searched wider.
+    """
+    led_times = np.sort(bursts["led"][0])
+    if len(led_times):
+        nearest = np.clip(np.searchsorted(led_times, predicted), 1, max(1, len(led_times) - 1))
+        distance = np.minimum(np.abs(predicted - led_times[nearest - 1]),
+                              np.abs(predicted - led_times[np.minimum(nearest, len(led_times) - 1)]))
+        led = distance < 3 * window_us
+    else:
+        led = np.zeros(len(predicted), bool)
+    window = np.where(led, min(window_us, 0.3 * _same_polarity_gap(*bursts["led"])),
+                      min(20 * window_us, 0.3 * _same_polarity_gap(*bursts["board"])))
+    return led, window
+
+
 def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, line_time_us: float | None = None,
                           fit_line_time: bool = True, homography_event_to_rs: np.ndarray | None = None,
                           window_us: float = 1500.0, anchors: tuple[np.ndarray, np.ndarray] | None = None,
@@ -322,20 +341,8 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
     if line is None:
         raise CalibrationError("light-step sync needs a line time to start from: the frames report none")
     clock = coarse.clock
-    bursts = split_bursts(cd)
-    # A step near the LED's bursts is the LED's. Its window stays under a third of the LED's period
-    # (5 ms at 200 Hz), so it holds one burst; the monitor's blinks are far apart and searched wider.
-    led_times = np.sort(bursts["led"][0])
-    predicted = clock.event_us(steps.base_us + line * steps.row)
-    if len(led_times):
-        nearest = np.clip(np.searchsorted(led_times, predicted), 1, max(1, len(led_times) - 1))
-        distance = np.minimum(np.abs(predicted - led_times[nearest - 1]),
-                              np.abs(predicted - led_times[np.minimum(nearest, len(led_times) - 1)]))
-        led = distance < 3 * window_us
-    else:
-        led = np.zeros(len(steps), bool)
-    window = np.where(led, min(window_us, 0.3 * _same_polarity_gap(*bursts["led"])),
-                      min(20 * window_us, 0.3 * _same_polarity_gap(*bursts["board"])))
+    led, window = _search_windows(steps, split_bursts(cd), clock.event_us(steps.base_us + line * steps.row),
+                                  window_us)
     for _ in range(2):  # once around the coarse sync, once around the fit, with a narrower window
         events = event_step_times(cd, steps, clock.event_us(steps.base_us + line * steps.row), window_us=window,
                                   homography_event_to_rs=homography_event_to_rs)

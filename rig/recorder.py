@@ -232,22 +232,8 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
         if markers:
             _mark(writer, markers, "start", marks)
         while True:
-            wrote = False
-            if merge is not None:
-                # Replayed and simulated sources: write in host-time order, as live cameras would
-                # arrive, so frames and events share chunks and one damaged chunk costs a slice of
-                # time rather than most of one stream.
-                picked = merge.next_item()
-                if picked is not None:
-                    wrote = True
-                    truth_count += _write(writer, *picked)
-            for s in streams if merge is None else ():
-                try:
-                    item = s.queue.get_nowait()
-                except queue.Empty:
-                    continue
-                wrote = True
-                truth_count += _write(writer, s, item)
+            wrote, truths = _write_ready(writer, streams, merge)
+            truth_count += truths
             now = time.monotonic()
             elapsed = now - start
             if live:
@@ -269,20 +255,45 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
     except OSError as err:
         stopped_by, error = "disk", f"cannot write {writer.path}: {err.strerror or err}"
     finally:
-        stop.set()
-        for t in threads:
-            t.join(timeout=5)
-        if stopped_by == "interrupt":
-            for held in merge.drain() if merge is not None else ():
-                _write(writer, *held)
-            _drain(writer, streams)
-        _note_silent_ends(streams, time.monotonic())
+        _wind_down(writer, stop, threads, streams, merge, keep_queued=stopped_by == "interrupt")
     result = RecordingResult(frames=by_name["frames"].stats if "frames" in by_name else StreamStats(),
                              events=by_name["events"].stats if "events" in by_name else StreamStats(),
                              truth_images=truth_count, wall_s=time.monotonic() - start, stopped_by=stopped_by,
                              error=error, markers=marks)
     _finish_file(writer, result, degrader)
     return result
+
+
+def _write_ready(writer: SessionWriter, streams: list[_Stream], merge: _TimeOrderedMerge | None) -> tuple[bool, int]:
+    """Write what the cameras have ready; returns whether anything was written, and how many truth images."""
+    if merge is not None:
+        # Replayed and simulated sources: write in host-time order, as live cameras would arrive,
+        # so frames and events share chunks and one damaged chunk costs a slice of time rather
+        # than most of one stream.
+        picked = merge.next_item()
+        return (False, 0) if picked is None else (True, _write(writer, *picked))
+    wrote, truths = False, 0
+    for s in streams:
+        try:
+            item = s.queue.get_nowait()
+        except queue.Empty:
+            continue
+        wrote = True
+        truths += _write(writer, s, item)
+    return wrote, truths
+
+
+def _wind_down(writer: SessionWriter, stop: threading.Event, threads: list[threading.Thread], streams: list[_Stream],
+               merge: _TimeOrderedMerge | None, *, keep_queued: bool) -> None:
+    """Stop the camera threads; after Ctrl-C, also write what was already queued (it was recorded)."""
+    stop.set()
+    for t in threads:
+        t.join(timeout=5)
+    if keep_queued:
+        for held in merge.drain() if merge is not None else ():
+            _write(writer, *held)
+        _drain(writer, streams)
+    _note_silent_ends(streams, time.monotonic())
 
 
 def _streams(frames, events, truth, frame_queue: int, packet_queue: int) -> list[_Stream]:

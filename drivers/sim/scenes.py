@@ -15,6 +15,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
@@ -24,7 +26,6 @@ from drivers.sim.textures import FILE_TEXTURE, TEXTURES, charuco_board_image, is
 
 __all__ = ["SCENES", "make_scene"]
 
-SCENES = ("pan", "translate", "objects", "blade", "city", "static", "charuco", "led", "calibration")
 _OPTICAL_BLUR_SIGMA = 0.8  # px: real lenses never deliver texel-sharp edges
 
 
@@ -42,6 +43,34 @@ def _disc_sprite(texture: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarr
     alpha = np.clip(radius - np.hypot(xx, yy) + 0.5, 0, 1).astype(np.float32)
     blur = (0, 0), _OPTICAL_BLUR_SIGMA
     return np.ascontiguousarray(cv2.GaussianBlur(tex, *blur)), cv2.GaussianBlur(alpha, *blur)
+
+
+@dataclass(frozen=True)
+class _Request:
+    """What `make_scene` was asked for, handed to the scene's builder."""
+
+    size: tuple[int, int]
+    seed: int
+    speed: float
+    texture: str
+    color: bool
+    blink_hz: float
+    led_hz: float
+    board: dict
+    rng: np.random.Generator  # one stream per scene, drawn from in the builder's order
+
+    @property
+    def center(self) -> tuple[float, float]:
+        return (self.size[0] - 1) / 2, (self.size[1] - 1) / 2
+
+    def plane(self, **motion) -> TextureLayer:
+        """The background texture on a plane carried by `motion` (SmoothMotion's arguments)."""
+        tex = _background(self.texture, self.size, self.seed, self.color)
+        return TextureLayer(tex, SmoothMotion(base=placement(tex.shape, self.size), center=self.center, **motion))
+
+
+# A builder gives a scene's layers (back to front) and the parameters its metadata adds.
+Built = tuple[tuple, dict]
 
 
 def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float = 600.0, texture: str = "dead_leaves",
@@ -62,77 +91,97 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
         raise ValueError(f"make_scene: unknown scene {name!r}; known: {', '.join(SCENES)}")
     if not is_texture(texture):
         raise ValueError(f"make_scene: unknown texture {texture!r}; known: {', '.join(TEXTURES)}")
-    w, h = size
-    center = ((w - 1) / 2, (h - 1) / 2)
-    rng = np.random.default_rng(seed)
+    request = _Request(size, seed, speed, texture, color, blink_hz, led_hz, board or {}, np.random.default_rng(seed))
+    layers, extra = _BUILDERS[name](request)
     params = dict(seed=seed, speed=speed, texture=texture, color=color)
-
-    def plane(**motion) -> TextureLayer:
-        tex = _background(texture, size, seed, color)
-        return TextureLayer(tex, SmoothMotion(base=placement(tex.shape, size), center=center, **motion))
-
-    if name == "translate":
-        layers = (plane(velocity=(speed, 0.0)),)
-    elif name == "static":
-        layers = (plane(),)
-    elif name == "pan":
-        direction = rng.uniform(0, 2 * np.pi)
-        layers = (plane(velocity=(speed * np.cos(direction), speed * np.sin(direction)),
-                        angular_velocity=float(rng.uniform(-0.3, 0.3)) * speed / max(w, h),
-                        zoom_rate=float(rng.uniform(-0.2, 0.2)) * speed / max(w, h),
-                        shake_px=2.0, shake_hz=float(rng.uniform(2, 6))),)
-    elif name == "objects":
-        layers = [plane(velocity=(0.15 * speed, 0.05 * speed))]
-        for k in range(3):
-            # Objects cut from other crops of the background's own texture, so a scene never shows a
-            # texture outside its split (training scenes would otherwise show the held-out ones).
-            if texture.startswith(FILE_TEXTURE):
-                sprite_tex = load_texture(texture, size=(256, 256), color=color, seed=seed * 3 + k + 1)
-            else:
-                source = load_texture(texture, size=(512, 512), color=color, seed=seed * 3 + k + 1)
-                y, x = np.random.default_rng([seed, k]).integers(0, 257, size=2)
-                sprite_tex = source[y:y + 256, x:x + 256]
-            radius = int(rng.uniform(0.12, 0.22) * h)
-            tex, alpha = _disc_sprite(sprite_tex, radius)
-            start = (rng.uniform(0.2, 0.8) * w, rng.uniform(0.25, 0.75) * h)
-            heading = rng.uniform(0, 2 * np.pi)
-            motion = SmoothMotion(base=placement(tex.shape, size, center=start), center=start,
-                                  velocity=(speed * np.cos(heading), speed * np.sin(heading)),
-                                  angular_velocity=float(rng.uniform(-2, 2)))
-            layers.append(TextureLayer(tex, motion, alpha=alpha))
-        layers = tuple(layers)
-    elif name == "blade":
-        radius = 0.42 * min(w, h)
-        layers = (plane(), BladeLayer(center=center, radius=radius, rev_per_s=speed / (2 * np.pi * radius),
-                                      blades=3))
-        params["rev_per_s"] = speed / (2 * np.pi * radius)
-    elif name == "city":
-        layers = _city_layers(size, seed, color, speed)
-        params.update(texture="facade", rev_per_s=layers[1].rev_per_s)
-    elif name == "charuco":
-        layers, poses = _charuco_layers(size, rng, board, Blink(hz=blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE))
-        params.update(blink_hz=blink_hz, board=board or {}, poses=poses, hold_s=1.0)
-    elif name == "led":
-        layers = _led_layers(size, Blink(hz=led_hz, low=0.45, high=1.0), left=0.46)
-        params["led_hz"] = led_hz
-    else:  # calibration: the board in six poses for 6 s, then the LED, in one session
-        # Toggled as a person or a slideshow would, never locked to the frame rate: every blink
-        # edge then falls somewhere in the frames, and some inside readouts (light steps to sync on).
-        blink = IrregularBlink(hz=blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE, seed=seed,
-                               duration_s=CALIBRATION_BOARD_S + 1)
-        board_layers, poses = _charuco_layers(size, rng, board, Gate(blink, 0.0, CALIBRATION_BOARD_S),
-                                              cover_field=True)
-        # The LED runs on its own oscillator, not the camera's, set off `led_hz` so that its period and
-        # the frame period are far from any simple ratio: at 20 fps each frame finds the LED 0.618 (the
-        # golden ratio) of a period further on, so its edges sweep every row within a few frames, both
-        # polarities. Near a simple ratio (0.13 % off, as before) the edges crept over the same ~90 rows
-        # for the whole LED phase, and the line time leaned on them.
-        led = _led_layers(size, Gate(Blink(hz=led_hz * (1 + _LED_OSCILLATOR_OFFSET), low=0.45, high=1.0),
-                                     CALIBRATION_BOARD_S), left=0.02)
-        layers = (*board_layers, led[1])
-        params.update(blink_hz=blink_hz, board=board or {}, poses=poses, hold_s=1.0, led_hz=led_hz,
-                      led_from_s=CALIBRATION_BOARD_S)
+    params.update(extra)
     return Scene(size=size, layers=layers, name=name, params=params)
+
+
+def _translate(r: _Request) -> Built:
+    return (r.plane(velocity=(r.speed, 0.0)),), {}
+
+
+def _static(r: _Request) -> Built:
+    return (r.plane(),), {}
+
+
+def _pan(r: _Request) -> Built:
+    w, h = r.size
+    direction = r.rng.uniform(0, 2 * np.pi)
+    return (r.plane(velocity=(r.speed * np.cos(direction), r.speed * np.sin(direction)),
+                    angular_velocity=float(r.rng.uniform(-0.3, 0.3)) * r.speed / max(w, h),
+                    zoom_rate=float(r.rng.uniform(-0.2, 0.2)) * r.speed / max(w, h),
+                    shake_px=2.0, shake_hz=float(r.rng.uniform(2, 6))),), {}
+
+
+def _objects(r: _Request) -> Built:
+    w, h = r.size
+    layers = [r.plane(velocity=(0.15 * r.speed, 0.05 * r.speed))]
+    for k in range(3):
+        # Objects cut from other crops of the background's own texture, so a scene never shows a
+        # texture outside its split (training scenes would otherwise show the held-out ones).
+        if r.texture.startswith(FILE_TEXTURE):
+            sprite_tex = load_texture(r.texture, size=(256, 256), color=r.color, seed=r.seed * 3 + k + 1)
+        else:
+            source = load_texture(r.texture, size=(512, 512), color=r.color, seed=r.seed * 3 + k + 1)
+            y, x = np.random.default_rng([r.seed, k]).integers(0, 257, size=2)
+            sprite_tex = source[y:y + 256, x:x + 256]
+        radius = int(r.rng.uniform(0.12, 0.22) * h)
+        tex, alpha = _disc_sprite(sprite_tex, radius)
+        start = (r.rng.uniform(0.2, 0.8) * w, r.rng.uniform(0.25, 0.75) * h)
+        heading = r.rng.uniform(0, 2 * np.pi)
+        motion = SmoothMotion(base=placement(tex.shape, r.size, center=start), center=start,
+                              velocity=(r.speed * np.cos(heading), r.speed * np.sin(heading)),
+                              angular_velocity=float(r.rng.uniform(-2, 2)))
+        layers.append(TextureLayer(tex, motion, alpha=alpha))
+    return tuple(layers), {}
+
+
+def _blade(r: _Request) -> Built:
+    radius = 0.42 * min(r.size)
+    rev_per_s = r.speed / (2 * np.pi * radius)
+    return (r.plane(), BladeLayer(center=r.center, radius=radius, rev_per_s=rev_per_s, blades=3)), \
+        {"rev_per_s": rev_per_s}
+
+
+def _city(r: _Request) -> Built:
+    layers = _city_layers(r.size, r.seed, r.color, r.speed)
+    return layers, {"texture": "facade", "rev_per_s": layers[1].rev_per_s}
+
+
+def _charuco(r: _Request) -> Built:
+    layers, poses = _charuco_layers(r.size, r.rng, r.board, Blink(hz=r.blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE))
+    return layers, {"blink_hz": r.blink_hz, "board": r.board, "poses": poses, "hold_s": 1.0}
+
+
+def _led(r: _Request) -> Built:
+    return _led_layers(r.size, Blink(hz=r.led_hz, low=0.45, high=1.0), left=0.46), {"led_hz": r.led_hz}
+
+
+def _calibration(r: _Request) -> Built:
+    """The board in six poses for 6 s, then the LED, in one session."""
+    # Toggled as a person or a slideshow would, never locked to the frame rate: every blink
+    # edge then falls somewhere in the frames, and some inside readouts (light steps to sync on).
+    blink = IrregularBlink(hz=r.blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE, seed=r.seed,
+                           duration_s=CALIBRATION_BOARD_S + 1)
+    board_layers, poses = _charuco_layers(r.size, r.rng, r.board, Gate(blink, 0.0, CALIBRATION_BOARD_S),
+                                          cover_field=True)
+    # The LED runs on its own oscillator, not the camera's, set off `led_hz` so that its period and
+    # the frame period are far from any simple ratio: at 20 fps each frame finds the LED 0.618 (the
+    # golden ratio) of a period further on, so its edges sweep every row within a few frames, both
+    # polarities. Near a simple ratio (0.13 % off, as before) the edges crept over the same ~90 rows
+    # for the whole LED phase, and the line time leaned on them.
+    led = _led_layers(r.size, Gate(Blink(hz=r.led_hz * (1 + _LED_OSCILLATOR_OFFSET), low=0.45, high=1.0),
+                                   CALIBRATION_BOARD_S), left=0.02)
+    return (*board_layers, led[1]), {"blink_hz": r.blink_hz, "board": r.board, "poses": poses, "hold_s": 1.0,
+                                     "led_hz": r.led_hz, "led_from_s": CALIBRATION_BOARD_S}
+
+
+# The catalogue (see the table above): a new scene is one builder and one line here.
+_BUILDERS = {"pan": _pan, "translate": _translate, "objects": _objects, "blade": _blade, "city": _city,
+             "static": _static, "charuco": _charuco, "led": _led, "calibration": _calibration}
+SCENES = tuple(_BUILDERS)
 
 
 def _city_layers(size, seed, color, speed) -> tuple[TextureLayer, BladeLayer]:
