@@ -164,8 +164,9 @@ def calibrate_homography(data: SessionData, sync: SyncResult, *, board: BoardSpe
     """Board corners in RS frames and event blink views at the same time, pooled into one homography."""
     spec = board or BoardSpec()
     w, h = data.event_size
-    edges = split_bursts(data.cd)["board"]
-    views = blink_views(data.cd, w, h, edges=edges)
+    bursts = split_bursts(data.cd)
+    edges, spans = bursts["board"], bursts["board_spans"]
+    views = blink_views(data.cd, w, h, edges=edges, spans=spans)
     if not views:
         raise CalibrationError(f"{data.path}: no board blinks found in the events")
     starts = np.array([f.exposure_start_ns / 1e3 for f in data.frames])
@@ -176,10 +177,12 @@ def calibrate_homography(data: SessionData, sync: SyncResult, *, board: BoardSpe
         if len(ids_e) < 4:
             continue
         t_rs = sync.scale * t_on + sync.offset_us
-        # A frame exposed entirely after the board lit up, within the same blink.
+        # A frame exposed entirely after the board lit up (all of it: a monitor refreshes top to bottom,
+        # the burst's span), within the same blink (before the next falling burst's span begins).
         readout = (data.frames[0].height - 1) * data.frames[0].line_time_ns / 1e3 + data.frames[0].exposure_ns / 1e3
-        on_us = _board_on_us(edges, t_on)
-        candidates = np.flatnonzero((starts > t_rs + 0.1 * period) & (starts + readout < t_rs + on_us))
+        lit_from, lit_until = _board_lit_us(edges, spans, t_on)
+        candidates = np.flatnonzero((starts > max(t_rs + 0.1 * period, sync.scale * lit_from + sync.offset_us))
+                                    & (starts + readout < sync.scale * lit_until + sync.offset_us))
         # Every frame of this blink sees the same still board: average their corners (less noise).
         found: dict[int, list] = {}
         for k in candidates:
@@ -195,19 +198,23 @@ def calibrate_homography(data: SessionData, sync: SyncResult, *, board: BoardSpe
     return fit_homography(pairs, method=method), used
 
 
-def _board_on_us(edges: tuple[np.ndarray, np.ndarray], t_on: float) -> float:
-    """How long the board stays lit after its rising burst at t_on: until the next falling burst.
+def _board_lit_us(edges: tuple[np.ndarray, np.ndarray], spans: tuple[np.ndarray, np.ndarray],
+                  t_on: float) -> tuple[float, float]:
+    """When the whole board is lit in the blink whose rising burst is at t_on (event clock, us).
 
-    Blinks by hand or by a slideshow are not regular, so each blink's own end counts; after the
-    last falling burst, the median of the other blinks' lit times.
+    From the end of that burst's span until the next falling burst's span begins. Blinks by hand or
+    by a slideshow are not regular, so each blink's own end counts; after the last falling burst,
+    the median of the other blinks' lit times.
     """
     times, polarity = edges
-    later = times[(polarity == 0) & (times > t_on)]
+    starts, ends = spans
+    k = int(np.flatnonzero(times == t_on)[0])
+    later = np.flatnonzero((polarity == 0) & (times > t_on))
     if len(later):
-        return float(later[0] - t_on)
+        return float(ends[k]), float(starts[later[0]])
     rising = times[polarity == 1]
     lit = [f - r for r in rising for f in times[(polarity == 0) & (times > r)][:1]]
-    return float(np.median(lit)) if lit else 100_000.0
+    return float(ends[k]), float(t_on + (np.median(lit) if lit else 100_000.0))
 
 
 PARTS = ("sync", "line_time", "homography")

@@ -91,22 +91,25 @@ def detect_board(gray: np.ndarray, spec: BoardSpec, *, mirrored: bool | None = N
 
 
 def blink_views(cd: np.ndarray, width: int, height: int, *, edges: tuple[np.ndarray, np.ndarray] | None = None,
+                spans: tuple[np.ndarray, np.ndarray] | None = None,
                 burst_us: int = 3000) -> list[tuple[float, np.ndarray]]:
     """One 8-bit image per blink of the board: (time of the rising burst in us, image).
 
     Args:
         edges: (times, polarities) of the board's blink bursts; found in `cd` when not given.
+        spans: (starts, ends) of those bursts: a refreshing monitor's blink lasts as long as its scan,
+            and each view takes all of it. Without spans, `burst_us` either side of each burst's time.
     """
     times, polarity = edges if edges is not None else led_edges(cd, bin_us=200, min_fraction=0.2)
+    starts, ends = spans if spans is not None else (times - burst_us, times + burst_us)
     views = []
     t = cd["t"]
     for k in np.flatnonzero(polarity == 1):
         t_on = times[k]
-        later_off = times[(polarity == 0) & (times > t_on)]
+        later_off = np.flatnonzero((polarity == 0) & (times > t_on))
         img = np.zeros((height, width), np.float32)
-        windows = [(t_on, 1)] + ([(later_off[0], 0)] if len(later_off) else [])
-        for center, pol in windows:
-            lo, hi = np.searchsorted(t, [center - burst_us, center + burst_us])
+        for j, pol in [(k, 1)] + ([(later_off[0], 0)] if len(later_off) else []):
+            lo, hi = np.searchsorted(t, [starts[j], ends[j]])
             sel = cd[lo:hi]
             sel = sel[sel["p"] == pol]
             np.add.at(img, (sel["y"], sel["x"]), 1.0)

@@ -41,6 +41,8 @@ _MIN_DRIFT_SPAN_US = 500_000.0  # steps spread over this long give the drift
 _MIN_PAIRS, _MAX_RMS_US = 6, 100.0  # fewer pairs, or a wider spread, is a wrong pairing (a step is a few us)
 _LED_RUN = 8  # an LED's bursts come in runs at least this long
 _FAST_BURSTS_S = 0.05  # same-polarity bursts closer than this are an LED's; a blinking monitor is slower
+_LED_GUARD_US = 5000.0  # around an LED's run of bursts, no monitor burst is looked for
+_SLOW_BIN_US, _SLOW_SMOOTH_BINS = 1000, 5  # the monitor's bursts: 1 ms bins, smoothed over 5
 _ANCHOR_WEIGHT = 5.0  # a sync-box marker's pair against a light step's, in the fit
 _ANCHOR_AGREE_US = 20.0  # a marker further off the light steps' fit than this (and 4 sigma) is not used
 
@@ -62,25 +64,77 @@ class RSSteps:
 
 
 def split_bursts(cd: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Event bursts (whole-view light steps) split into fast ones (an LED) and slow ones (the monitor)."""
+    """Event bursts (whole-view light steps): fast ones (an LED), and slow ones (the monitor) with their spans.
+
+    Returns {"led": (times, polarities), "board": (times, polarities), "board_spans": (starts, ends)}, event
+    clock us. A monitor refreshes top to bottom, so its blink reaches the events as a burst up to ~20 ms
+    long (an LCD at 60 Hz), where the LED's is a few us: the board's bursts are found at a coarser scale.
+    """
     times, polarity = led_edges(cd, bin_us=200, min_fraction=0.2)
+    fast = _close_same_polarity(times, polarity)
+    # An LED blinks on and on: its bursts come in long runs. A few fast bursts on their own (a board
+    # blink next to the board moving to its next pose) are neither the LED nor a clean blink.
+    led = np.zeros(len(times), bool)
+    idx = np.flatnonzero(fast)
+    runs = []
+    if len(idx):
+        runs = [run for run in np.split(idx, np.flatnonzero(np.diff(times[idx]) >= _FAST_BURSTS_S * 1e6) + 1)
+                if len(run) >= _LED_RUN]
+        for run in runs:
+            led[run] = True
+    led_spans = [(times[run[0]] - _LED_GUARD_US, times[run[-1]] + _LED_GUARD_US) for run in runs]
+    board_times, board_polarity, starts, ends = _slow_bursts(cd, led_spans)
+    board = ~_close_same_polarity(board_times, board_polarity)
+    return {"led": (times[led], polarity[led]), "board": (board_times[board], board_polarity[board]),
+            "board_spans": (starts[board], ends[board])}
+
+
+def _close_same_polarity(times: np.ndarray, polarity: np.ndarray) -> np.ndarray:
+    """Bursts with another of the same polarity closer than `_FAST_BURSTS_S` (an LED's, or ambiguous)."""
     gaps = np.full(len(times), np.inf)
     for pol in (0, 1):
         idx = np.flatnonzero(polarity == pol)
         if len(idx) > 1:
             d = np.diff(times[idx])
             gaps[idx] = np.minimum(np.r_[np.inf, d], np.r_[d, np.inf])
-    fast = gaps < _FAST_BURSTS_S * 1e6
-    # An LED blinks on and on: its bursts come in long runs. A few fast bursts on their own (a board
-    # blink next to the board moving to its next pose) are neither the LED nor a clean blink.
-    led = np.zeros(len(times), bool)
-    idx = np.flatnonzero(fast)
-    if len(idx):
-        runs = np.split(idx, np.flatnonzero(np.diff(times[idx]) >= _FAST_BURSTS_S * 1e6) + 1)
-        for run in runs:
-            led[run] = len(run) >= _LED_RUN
-    board = ~fast
-    return {"led": (times[led], polarity[led]), "board": (times[board], polarity[board])}
+    return gaps < _FAST_BURSTS_S * 1e6
+
+
+def _slow_bursts(cd: np.ndarray, exclude: list[tuple[float, float]]):
+    """Bursts of events spread over up to tens of ms (a refreshing monitor), outside the `exclude` spans.
+
+    Counts per polarity in 1 ms bins, smoothed over `_SLOW_SMOOTH_BINS`; a burst is a run of busy bins.
+    Its time is the median of its events.
+    Returns (times, polarities, span starts, span ends), sorted by time.
+    """
+    t = cd["t"].astype(np.int64)
+    keep = np.ones(len(cd), bool)
+    for lo, hi in exclude:
+        keep &= (t < lo) | (t > hi)
+    t, p = t[keep], cd["p"][keep]
+    found = []
+    if len(t):
+        t0 = int(t.min())
+        bins = (t - t0) // _SLOW_BIN_US
+        kernel = np.ones(_SLOW_SMOOTH_BINS) / _SLOW_SMOOTH_BINS
+        for pol in (0, 1):
+            counts = np.convolve(np.bincount(bins[p == pol], minlength=int(bins.max()) + 1), kernel, mode="same")
+            # Above the quiet level (the median bin: noise) by a share of a busy one (the 99th percentile),
+            # not of the busiest: a pose change lights every pixel at once and would hide a scanned blink.
+            floor, high = np.median(counts), np.percentile(counts, 99)
+            busy = counts > max(floor + 0.15 * (high - floor), 3 * floor, 1e-9)
+            starts = np.flatnonzero(busy & ~np.r_[False, busy[:-1]])
+            ends = np.flatnonzero(busy & ~np.r_[busy[1:], False])
+            tp = t[p == pol]
+            for s, e in zip(starts, ends, strict=True):
+                lo, hi = t0 + s * _SLOW_BIN_US, t0 + (e + 1) * _SLOW_BIN_US
+                burst = tp[(tp >= lo) & (tp < hi)]
+                if len(burst):
+                    found.append((float(np.median(burst)), pol, float(lo), float(hi)))
+    found.sort()
+    columns = list(zip(*found, strict=True)) if found else [(), (), (), ()]
+    return (np.asarray(columns[0], float), np.asarray(columns[1], int), np.asarray(columns[2], float),
+            np.asarray(columns[3], float))
 
 
 def _same_polarity_gap(times: np.ndarray, polarity: np.ndarray) -> float:

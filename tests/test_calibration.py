@@ -333,11 +333,15 @@ def test_event_xy_to_rs_is_the_homography_applied():
 
 def test_board_stays_lit_until_its_own_next_falling_burst():
     # Blinks by hand: each lit time differs, so each view's frames are chosen within its own blink.
+    # A refreshing monitor's burst has a span: the whole board is lit from the end of the rising one's
+    # until the start of the falling one's.
     times = np.array([0.0, 90e3, 300e3, 480e3, 560e3])
     polarity = np.array([1, 0, 1, 0, 1])
-    assert cal._board_on_us((times, polarity), 0.0) == 90e3
-    assert cal._board_on_us((times, polarity), 300e3) == 180e3
-    assert cal._board_on_us((times, polarity), 560e3) == pytest.approx(135e3)  # after the last: the median
+    spans = (times - 8e3, times + 8e3)
+    assert cal._board_lit_us((times, polarity), spans, 0.0) == (8e3, 82e3)
+    assert cal._board_lit_us((times, polarity), spans, 300e3) == (308e3, 472e3)
+    lit_from, lit_until = cal._board_lit_us((times, polarity), spans, 560e3)  # after the last: the median
+    assert lit_from == 568e3 and lit_until == pytest.approx(560e3 + 135e3)
 
 
 def test_light_step_fit_survives_missed_and_spurious_steps():
@@ -409,3 +413,31 @@ def test_line_time_reading_bottom_to_top():
     print(f"\nline time read bottom to top: {result.line_time_us:.4f} us against {line_ns / 1e3} us, "
           f"row-0 offset {result.row0_offset_us:.1f} us, {result.edges_used} edges")
     assert abs(result.line_time_us / (line_ns / 1e3) - 1) <= 0.002 and abs(result.row0_offset_us) < 20
+
+
+def test_a_refreshing_monitor_still_calibrates_without_the_wire(tmp_path, capsys):
+    # A real LCD refreshes top to bottom (most of 16.7 ms at 60 Hz): a blink reaches the board's last
+    # rows that long after its first, so its events are a burst as long as the scan, not a few us.
+    # Found at the burst finder's 1 ms scale with its span, the board still gives the homography.
+    path = tmp_path / "lcd.mcap"
+    config = SimConfig(rs=RSCameraConfig(exposure_ns=150_000, line_time_ns=40_000), clock=ClockModel(drift_ppm=-20.0),
+                       scene=SceneConfig(name="calibration", monitor_scan_s=0.016), sync=SyncConfig(enabled=False),
+                       seed=2)
+    simulate_session(path, config, 7.0, truth_per_frame=0)
+    from calib.calibrate import load_session_data, split_bursts
+
+    bursts = split_bursts(load_session_data(path).cd)
+    starts, ends = bursts["board_spans"]
+    assert len(starts) >= 40 and np.median(ends - starts) >= 14_000  # every blink, each as long as the scan
+    out = tmp_path / "calib.json"
+    assert main(["calibrate", "all", str(path), "--out", str(out), "--no-plots"]) == 0
+    assert "homography from board" in capsys.readouterr().out
+    from rig.demo import calibration_errors
+
+    calibration = load(out)
+    errors = calibration_errors(calibration, SimRig(config))
+    t_event = config.clock.ev_us(np.linspace(0.0, 7.0, 71))
+    truth = config.clock.event_to_rs
+    clock_error = float(np.abs(calibration.clock.rs_us(t_event) - truth.rs_us(t_event)).max())
+    assert errors["homography_rms_px"] <= 0.2 and clock_error <= 100
+    assert abs(calibration.line_time_us / 40.0 - 1) <= 5e-4

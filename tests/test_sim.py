@@ -247,3 +247,20 @@ def test_config_round_trips_through_json():
     assert SimConfig.from_dict(config.to_dict()) == config
     with pytest.raises(ValueError, match="unknown key"):
         SimConfig.from_dict({"colour": 1})
+
+
+def test_a_refreshing_monitor_reaches_the_boards_rows_in_turn():
+    # monitor_scan_s: the board's whites switch band by band from its top row to its bottom one.
+    from drivers.sim.scenes import make_scene
+
+    still = make_scene("charuco", (320, 180), seed=3)
+    lcd = make_scene("charuco", (320, 180), seed=3, monitor_scan_s=0.016)
+    np.testing.assert_array_equal(lcd.render(0.05), still.render(0.05))  # lit all over: no seams between bands
+    first = float(still.discontinuities(0.05, 0.2)[0])  # the board's switch off, all at once without a scan
+    switches = lcd.discontinuities(0.05, 0.2)
+    assert len(switches) == 24 and first < switches[0] < switches[-1] < first + 0.016
+    mid = lcd.render(first + 0.008) - still.render(first - 0.001)  # half way down the scan: top dark, bottom lit
+    changed = np.abs(mid) > 0.1
+    rows = np.flatnonzero(changed.any(axis=1))
+    lit_rows = np.flatnonzero((np.abs(still.render(first - 0.001) - still.render(first + 0.001)) > 0.1).any(axis=1))
+    assert rows.min() == lit_rows.min() and rows.max() < lit_rows.max() - 20

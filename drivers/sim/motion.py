@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Blink", "Constant", "Gate", "IrregularBlink", "PoseSequence", "SmoothMotion", "placement"]
+__all__ = ["Blink", "Constant", "Gate", "IrregularBlink", "PoseSequence", "Scanned", "SmoothMotion", "placement"]
 
 
 def placement(texture_shape: tuple[int, ...], image_size: tuple[int, int], *, scale: float = 1.0,
@@ -173,3 +173,28 @@ class Gate:
         inner = self.inner.discontinuities(max(t0, self.start_s), min(t1, self.end_s))
         own = np.array([b for b in (self.start_s, self.end_s) if t0 < b <= t1])
         return np.sort(np.concatenate([inner, own]))
+
+
+
+@dataclass(frozen=True)
+class Scanned:
+    """Another modulation reaching a texture's rows band by band over `scan_s`, top to bottom.
+
+    A monitor refreshes its rows in turn (an LCD at 60 Hz takes most of its 16.7 ms frame), so a
+    blink reaches the bottom of the screen later than the top. `gains` gives one column per band;
+    each band switches at once, at a time the event simulator steps to exactly.
+    """
+
+    inner: Blink | IrregularBlink | Constant | Gate
+    scan_s: float
+    bands: int = 24
+
+    def delays(self) -> np.ndarray:
+        return self.scan_s * (np.arange(self.bands) + 0.5) / self.bands
+
+    def gains(self, times: np.ndarray) -> np.ndarray:
+        """(len(times), bands)."""
+        return self.inner.gains(np.asarray(times, np.float64).reshape(-1, 1) - self.delays()[None, :])
+
+    def discontinuities(self, t0: float, t1: float) -> np.ndarray:
+        return np.unique(np.concatenate([self.inner.discontinuities(t0 - d, t1 - d) + d for d in self.delays()]))

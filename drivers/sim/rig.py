@@ -39,6 +39,9 @@ class SceneConfig:
     color: bool = False
     blink_hz: float = 4.0
     led_hz: float = 200.0
+    # How long the monitor showing the board takes to refresh top to bottom (0: all at once). A 60 Hz
+    # LCD takes most of its 16.7 ms frame, so a blink reaches the board's rows at different times.
+    monitor_scan_s: float = 0.0
 
     def __post_init__(self) -> None:
         from drivers.sim.scenes import SCENES
@@ -91,7 +94,7 @@ class SimConfig:
 _POSITIVE = {"width", "height", "fps", "line_time_ns", "exposure_ns", "scale", "packet_us", "dt_min_us", "dt_max_us",
              "max_step", "speed", "blink_hz", "led_hz", "c_pos", "c_neg"}
 _NON_NEGATIVE = {"full_well_e", "read_noise_dn", "blur_samples", "c_sigma", "refractory_us", "background_hz",
-                 "jitter_us", "host_latency_ns"}
+                 "jitter_us", "host_latency_ns", "monitor_scan_s"}
 _PROBABILITY = {"drop_trigger_prob", "drop_frame_prob"}
 _MAX_PIXELS = 16384
 
@@ -141,7 +144,8 @@ class SimRig:
         rs = self.config.rs
         sc = self.config.scene
         self.scene = scene or make_scene(sc.name, (rs.width, rs.height), seed=self.config.seed, speed=sc.speed,
-                                         texture=sc.texture, color=sc.color, blink_hz=sc.blink_hz, led_hz=sc.led_hz)
+                                         texture=sc.texture, color=sc.color, blink_hz=sc.blink_hz, led_hz=sc.led_hz,
+                                         monitor_scan_s=sc.monitor_scan_s)
         self.event_from_rs = beam_splitter_homography(self.config.events, (rs.width, rs.height))
         self.rs_from_event = np.linalg.inv(self.event_from_rs)
 

@@ -19,13 +19,13 @@ import numba as nb
 import numpy as np
 
 from drivers.interface import LUMA_WEIGHTS
-from drivers.sim.motion import Blink, Constant, Gate, PoseSequence, SmoothMotion
+from drivers.sim.motion import Blink, Constant, Gate, PoseSequence, Scanned, SmoothMotion
 
 __all__ = ["BladeLayer", "Scene", "TextureLayer"]
 
 Motion = SmoothMotion | PoseSequence
-Modulation = Blink | Constant | Gate
-# What a layer contributes: colour before its brightness, the brightness (a number, or one per row),
+Modulation = Blink | Constant | Gate | Scanned
+# What a layer contributes: colour before its brightness, the brightness (a number, one per row or one per pixel),
 # alpha (None = opaque) and the (x, y) offset of that patch; None when the layer is outside the view.
 # Colour and alpha stay unscaled so that a layer held still hands back the very same arrays.
 Part = tuple[np.ndarray, np.float32 | np.ndarray, np.ndarray | None, tuple[int, int]] | None
@@ -93,11 +93,25 @@ class TextureLayer:
             map_y = ((inv[:, 1, 0, None] * x + inv[:, 1, 1, None] * y + inv[:, 1, 2, None]) / den).astype(np.float32)
             color = self._sample(self.texture, map_x, map_y, cv2.BORDER_REFLECT_101)
             alpha = None if self.alpha is None else self._sample(self.alpha, map_x, map_y, cv2.BORDER_CONSTANT)
-            return color, alpha
+            bands = None if self._bands is None else cv2.remap(self._bands, map_x, map_y, cv2.INTER_NEAREST,
+                                                               borderMode=cv2.BORDER_REPLICATE).astype(np.intp)
+            return color, alpha, bands
 
         grid = ("rows", xs.tobytes(), ys.tobytes())
-        color, alpha = self._warps.get(grid, inv.tobytes(), warp)
-        return color, self.modulation.gains(row_times).astype(np.float32), alpha, (0, 0)
+        color, alpha, bands = self._warps.get(grid, inv.tobytes(), warp)
+        gains = self.modulation.gains(row_times).astype(np.float32)
+        if bands is not None:  # a scanned brightness: each pixel's band at its row's time
+            gains = gains[np.arange(len(row_times))[:, None], bands]
+        return color, gains, alpha, (0, 0)
+
+    @functools.cached_property
+    def _bands(self) -> np.ndarray | None:
+        """With a `Scanned` modulation, each texel's band (float32, for warping); else None."""
+        if not isinstance(self.modulation, Scanned):
+            return None
+        rows, cols = self.texture.shape[:2]
+        band = (np.arange(rows) * self.modulation.bands // rows).astype(np.float32)
+        return np.ascontiguousarray(np.repeat(band[:, None], cols, axis=1))
 
     def view(self, view_to_image: np.ndarray, size: tuple[int, int], t: float) -> Part:
         """Colour and alpha on a (width, height) grid whose pixels map to image px by `view_to_image`.
@@ -119,13 +133,18 @@ class TextureLayer:
             color = cv2.warpPerspective(self.texture, matrix, (w, h), flags=flags, borderMode=cv2.BORDER_REFLECT_101)
             alpha = None if self.alpha is None else cv2.warpPerspective(
                 self.alpha, matrix, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            return color, alpha, (x0, y0)
+            bands = None if self._bands is None else cv2.warpPerspective(
+                self._bands, matrix, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                borderMode=cv2.BORDER_REPLICATE).astype(np.intp)
+            return color, alpha, (x0, y0), bands
 
         part = self._warps.get(("view", tuple(size), view_to_image.tobytes()), texture_from_view.tobytes(), warp)
         if part is None:
             return None
-        color, alpha, offset = part
-        return color, np.float32(self.modulation.gains(np.array([t]))[0]), alpha, offset
+        color, alpha, offset, bands = part
+        gain = self.modulation.gains(np.array([t]))[0]
+        gain = np.float32(gain) if bands is None else gain.astype(np.float32)[bands]
+        return color, gain, alpha, offset
 
     def max_speed(self, image_size: tuple[int, int]) -> float:
         return self.motion.max_speed(image_size)
@@ -254,8 +273,10 @@ class Scene:
             if part is None:
                 continue
             color, gain, alpha, (x0, y0) = part
-            if np.ndim(gain):  # one brightness per row
-                gain = gain[:, None, None] if color.ndim == 3 else gain[:, None]
+            if np.ndim(gain) == 1:  # one brightness per row
+                gain = gain[:, None]
+            if np.ndim(gain) and color.ndim == 3:
+                gain = gain[..., None]
             color = color * gain
             if out is None:  # the first layer is opaque and covers the view
                 out = color.astype(np.float32, copy=False)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from drivers.sim.motion import Blink, Gate, IrregularBlink, PoseSequence, SmoothMotion, placement
+from drivers.sim.motion import Blink, Gate, IrregularBlink, PoseSequence, Scanned, SmoothMotion, placement
 from drivers.sim.scene import BladeLayer, Scene, TextureLayer
 from drivers.sim.textures import FILE_TEXTURE, TEXTURES, charuco_board_image, is_texture, load_texture
 
@@ -57,6 +57,7 @@ class _Request:
     blink_hz: float
     led_hz: float
     board: dict
+    monitor_scan_s: float
     rng: np.random.Generator  # one stream per scene, drawn from in the builder's order
 
     @property
@@ -75,7 +76,7 @@ Built = tuple[tuple, dict]
 
 def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float = 600.0, texture: str = "dead_leaves",
                color: bool = False, blink_hz: float = 4.0, led_hz: float = 200.0,
-               board: dict | None = None) -> Scene:
+               board: dict | None = None, monitor_scan_s: float = 0.0) -> Scene:
     """Build a named scene for an RS image of `size` = (width, height).
 
     Args:
@@ -83,6 +84,7 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
         texture: background texture, one of `textures.TEXTURES`.
         blink_hz: board blink rate (charuco); led_hz: LED square-wave rate (led).
         board: ChArUco options for `textures.charuco_board_image` (squares, dictionary, marker_ratio).
+        monitor_scan_s: the board's monitor refreshes top to bottom in this long (charuco, calibration).
 
     Raises:
         ValueError: unknown scene or texture.
@@ -91,10 +93,13 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
         raise ValueError(f"make_scene: unknown scene {name!r}; known: {', '.join(SCENES)}")
     if not is_texture(texture):
         raise ValueError(f"make_scene: unknown texture {texture!r}; known: {', '.join(TEXTURES)}")
-    request = _Request(size, seed, speed, texture, color, blink_hz, led_hz, board or {}, np.random.default_rng(seed))
+    request = _Request(size, seed, speed, texture, color, blink_hz, led_hz, board or {}, monitor_scan_s,
+                       np.random.default_rng(seed))
     layers, extra = _BUILDERS[name](request)
     params = dict(seed=seed, speed=speed, texture=texture, color=color)
     params.update(extra)
+    if monitor_scan_s and name in ("charuco", "calibration"):
+        params["monitor_scan_s"] = monitor_scan_s
     return Scene(size=size, layers=layers, name=name, params=params)
 
 
@@ -151,7 +156,8 @@ def _city(r: _Request) -> Built:
 
 
 def _charuco(r: _Request) -> Built:
-    layers, poses = _charuco_layers(r.size, r.rng, r.board, Blink(hz=r.blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE))
+    layers, poses = _charuco_layers(r.size, r.rng, r.board, Blink(hz=r.blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE),
+                                    scan_s=r.monitor_scan_s)
     return layers, {"blink_hz": r.blink_hz, "board": r.board, "poses": poses, "hold_s": 1.0}
 
 
@@ -166,7 +172,7 @@ def _calibration(r: _Request) -> Built:
     blink = IrregularBlink(hz=r.blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE, seed=r.seed,
                            duration_s=CALIBRATION_BOARD_S + 1)
     board_layers, poses = _charuco_layers(r.size, r.rng, r.board, Gate(blink, 0.0, CALIBRATION_BOARD_S),
-                                          cover_field=True)
+                                          cover_field=True, scan_s=r.monitor_scan_s)
     # The LED runs on its own oscillator, not the camera's, set off `led_hz` so that its period and
     # the frame period are far from any simple ratio: at 20 fps each frame finds the LED 0.618 (the
     # golden ratio) of a period further on, so its edges sweep every row within a few frames, both
@@ -206,8 +212,12 @@ CALIBRATION_BOARD_S = 6.0  # the calibration scene shows the board this long, th
 _LED_OSCILLATOR_OFFSET = (np.sqrt(5.0) - 1.0) / 20.0  # 200 Hz -> 212.36 Hz: 10.618 periods a frame at 20 fps
 
 
-def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False) -> tuple[tuple[TextureLayer, ...], list]:
+def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False,
+                    scan_s: float = 0.0) -> tuple[tuple[TextureLayer, ...], list]:
     """A monitor in six 1 s poses whose board whites alternate with the monitor's (unchanging) black.
+
+    With `scan_s`, the monitor refreshes top to bottom over that time (`motion.Scanned`): a blink
+    reaches the board's last rows `scan_s` after its first, as on an LCD.
 
     With `cover_field`, the poses go to the cells of a 3x2 grid over the field (in random order, a
     little off each cell's extreme), as a calibration guide would have a person do: the corners of
@@ -239,6 +249,8 @@ def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False) -> tu
     motion = PoseSequence(tuple(poses), hold_s=1.0)
     screen = np.full(board_img.shape, _MONITOR_BLACK, np.float32)
     wall = np.full((8, 8), 0.02, np.float32)
+    if scan_s > 0:
+        blink = Scanned(blink, scan_s)
     layers = (TextureLayer(wall, SmoothMotion(base=placement(wall.shape, size, scale=max(w, h)))),
               TextureLayer(screen, motion, alpha=np.ones_like(screen)),
               TextureLayer(np.full(board_img.shape, _MONITOR_WHITE, np.float32), motion, alpha=whites,
