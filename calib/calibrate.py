@@ -208,12 +208,13 @@ def _board_lit_us(edges: tuple[np.ndarray, np.ndarray], spans: tuple[np.ndarray,
     """
     times, polarity = edges
     starts, ends = spans
-    k = int(np.flatnonzero(times == t_on)[0])
+    rising = np.flatnonzero(polarity == 1)
+    k = int(rising[np.argmin(np.abs(times[rising] - t_on))])  # the rising burst at t_on
     later = np.flatnonzero((polarity == 0) & (times > t_on))
     if len(later):
         return float(ends[k]), float(starts[later[0]])
-    rising = times[polarity == 1]
-    lit = [f - r for r in rising for f in times[(polarity == 0) & (times > r)][:1]]
+    # After the last falling burst: as long as the other blinks stayed lit (to their falling spans' starts).
+    lit = [starts[f[0]] - times[r] for r in rising if len(f := np.flatnonzero((polarity == 0) & (times > times[r])))]
     return float(ends[k]), float(t_on + (np.median(lit) if lit else 100_000.0))
 
 

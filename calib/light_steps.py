@@ -40,9 +40,11 @@ _MIN_ROW_SPREAD = 0.25  # of the frame height: edges this far apart give the lin
 _MIN_DRIFT_SPAN_US = 500_000.0  # steps spread over this long give the drift
 _MIN_PAIRS, _MAX_RMS_US = 6, 100.0  # fewer pairs, or a wider spread, is a wrong pairing (a step is a few us)
 _LED_RUN = 8  # an LED's bursts come in runs at least this long
+_LED_ALTERNATION = 0.7  # and this share of consecutive bursts change polarity (on, off, on, ...)
 _FAST_BURSTS_S = 0.05  # same-polarity bursts closer than this are an LED's; a blinking monitor is slower
 _LED_GUARD_US = 5000.0  # around an LED's run of bursts, no monitor burst is looked for
 _SLOW_BIN_US, _SLOW_SMOOTH_BINS = 1000, 5  # the monitor's bursts: 1 ms bins, smoothed over 5
+_SLOW_MIN_SHARE = 0.1  # of the 10th largest burst's events: smaller ones are stray events, not a blink
 _ANCHOR_WEIGHT = 5.0  # a sync-box marker's pair against a light step's, in the fit
 _ANCHOR_AGREE_US = 20.0  # a marker further off the light steps' fit than this (and 4 sigma) is not used
 
@@ -72,14 +74,15 @@ def split_bursts(cd: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """
     times, polarity = led_edges(cd, bin_us=200, min_fraction=0.2)
     fast = _close_same_polarity(times, polarity)
-    # An LED blinks on and on: its bursts come in long runs. A few fast bursts on their own (a board
-    # blink next to the board moving to its next pose) are neither the LED nor a clean blink.
+    # An LED blinks on and on: its bursts come in long runs, on and off in turn. A few fast bursts on
+    # their own (a board blink next to the board moving to its next pose) are neither the LED nor a
+    # clean blink, and nor is a run of one polarity (a refreshing monitor's blink, cut into pieces).
     led = np.zeros(len(times), bool)
     idx = np.flatnonzero(fast)
     runs = []
     if len(idx):
         runs = [run for run in np.split(idx, np.flatnonzero(np.diff(times[idx]) >= _FAST_BURSTS_S * 1e6) + 1)
-                if len(run) >= _LED_RUN]
+                if len(run) >= _LED_RUN and np.mean(np.diff(polarity[run]) != 0) >= _LED_ALTERNATION]
         for run in runs:
             led[run] = True
     led_spans = [(times[run[0]] - _LED_GUARD_US, times[run[-1]] + _LED_GUARD_US) for run in runs]
@@ -117,8 +120,10 @@ def _slow_bursts(cd: np.ndarray, exclude: list[tuple[float, float]]):
         t0 = int(t.min())
         bins = (t - t0) // _SLOW_BIN_US
         kernel = np.ones(_SLOW_SMOOTH_BINS) / _SLOW_SMOOTH_BINS
+        half = _SLOW_SMOOTH_BINS // 2
         for pol in (0, 1):
-            counts = np.convolve(np.bincount(bins[p == pol], minlength=int(bins.max()) + 1), kernel, mode="same")
+            raw = np.bincount(bins[p == pol], minlength=int(bins.max()) + 1)
+            counts = np.convolve(raw, kernel)[half:half + len(raw)]  # centred, at any length
             # Above the quiet level (the median bin: noise) by a share of a busy one (the 99th percentile),
             # not of the busiest: a pose change lights every pixel at once and would hide a scanned blink.
             floor, high = np.median(counts), np.percentile(counts, 99)
@@ -130,8 +135,13 @@ def _slow_bursts(cd: np.ndarray, exclude: list[tuple[float, float]]):
                 lo, hi = t0 + s * _SLOW_BIN_US, t0 + (e + 1) * _SLOW_BIN_US
                 burst = tp[(tp >= lo) & (tp < hi)]
                 if len(burst):
-                    found.append((float(np.median(burst)), pol, float(lo), float(hi)))
-    found.sort()
+                    found.append((float(np.median(burst)), pol, float(lo), float(hi), len(burst)))
+    if found:
+        # A quiet sensor (little noise, slow blinks) makes a "burst" of every few stray events: a blink
+        # holds a good share of what the big bursts hold (pose changes, other blinks), stray events do not.
+        sizes = np.sort([f[4] for f in found])
+        found = [f for f in found if f[4] >= _SLOW_MIN_SHARE * sizes[-min(10, len(sizes))]]
+    found = sorted(f[:4] for f in found)
     columns = list(zip(*found, strict=True)) if found else [(), (), (), ()]
     return (np.asarray(columns[0], float), np.asarray(columns[1], int), np.asarray(columns[2], float),
             np.asarray(columns[3], float))
@@ -349,7 +359,7 @@ def _agreeing_anchors(anchors: tuple[np.ndarray, np.ndarray] | None, clock, rms_
     return ev[agree], rs[agree]
 
 
-def _search_windows(steps, bursts: dict, predicted: np.ndarray, window_us: float) -> tuple[np.ndarray, np.ndarray]:
+def _search_windows(bursts: dict, predicted: np.ndarray, window_us: float) -> tuple[np.ndarray, np.ndarray]:
     """Which steps are the LED's, and how far around its predicted time each step's burst is searched for (us).
 
     A step near the LED's bursts is the LED's. Its window stays under a third of the LED's period
@@ -395,8 +405,7 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
     if line is None:
         raise CalibrationError("light-step sync needs a line time to start from: the frames report none")
     clock = coarse.clock
-    led, window = _search_windows(steps, split_bursts(cd), clock.event_us(steps.base_us + line * steps.row),
-                                  window_us)
+    led, window = _search_windows(split_bursts(cd), clock.event_us(steps.base_us + line * steps.row), window_us)
     for _ in range(2):  # once around the coarse sync, once around the fit, with a narrower window
         events = event_step_times(cd, steps, clock.event_us(steps.base_us + line * steps.row), window_us=window,
                                   homography_event_to_rs=homography_event_to_rs)

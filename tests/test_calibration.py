@@ -340,8 +340,9 @@ def test_board_stays_lit_until_its_own_next_falling_burst():
     spans = (times - 8e3, times + 8e3)
     assert cal._board_lit_us((times, polarity), spans, 0.0) == (8e3, 82e3)
     assert cal._board_lit_us((times, polarity), spans, 300e3) == (308e3, 472e3)
-    lit_from, lit_until = cal._board_lit_us((times, polarity), spans, 560e3)  # after the last: the median
-    assert lit_from == 568e3 and lit_until == pytest.approx(560e3 + 135e3)
+    # After the last falling burst: the median of the other blinks' lit times (82 and 172 ms).
+    lit_from, lit_until = cal._board_lit_us((times, polarity), spans, 560e3)
+    assert lit_from == 568e3 and lit_until == pytest.approx(560e3 + 127e3)
 
 
 def test_light_step_fit_survives_missed_and_spurious_steps():
@@ -441,3 +442,58 @@ def test_a_refreshing_monitor_still_calibrates_without_the_wire(tmp_path, capsys
     clock_error = float(np.abs(calibration.clock.rs_us(t_event) - truth.rs_us(t_event)).max())
     assert errors["homography_rms_px"] <= 0.2 and clock_error <= 100
     assert abs(calibration.line_time_us / 40.0 - 1) <= 5e-4
+
+
+def test_a_refreshing_monitors_blink_is_one_board_burst_not_an_led():
+    # Cut into its bands' pieces (one polarity, 0.7 ms apart) a scanned blink looks like a fast run of
+    # bursts; an LED's alternate on and off. Each blink is one board burst, spanning the scan.
+    from calib.calibrate import split_bursts
+    from drivers.events import EVENT_DTYPE
+
+    rng = np.random.default_rng(0)
+    parts = []
+    for k, t_blink in enumerate(np.arange(100_000, 2_000_000, 125_000)):
+        for band in range(24):
+            n = 2000
+            ev = np.zeros(n, EVENT_DTYPE)
+            ev["t"] = t_blink + band * 667 + rng.integers(0, 50, n)
+            ev["x"], ev["y"] = rng.integers(0, 640, n), rng.integers(0, 360, n)
+            ev["p"] = k % 2
+            parts.append(ev)
+    noise = np.zeros(20_000, EVENT_DTYPE)
+    noise["t"] = rng.integers(0, 2_100_000, len(noise))
+    noise["x"], noise["y"], noise["p"] = rng.integers(0, 640, len(noise)), rng.integers(0, 360, len(noise)), 1
+    cd = np.concatenate([*parts, noise])
+    cd = cd[np.argsort(cd["t"], kind="stable")]
+    bursts = split_bursts(cd)
+    assert len(bursts["led"][0]) == 0
+    times, polarity = bursts["board"]
+    starts, ends = bursts["board_spans"]
+    assert len(times) == 16 and list(polarity[:4]) == [0, 1, 0, 1]
+    assert np.all(starts <= np.arange(100_000, 2_000_000, 125_000)) and np.all(ends - starts >= 15_000)
+
+
+@pytest.mark.parametrize("blink_hz, noise_per_s", [(1, 20), (2, 200), (4, 0)])
+def test_slow_blinks_on_a_quiet_sensor_are_all_found(blink_hz, noise_per_s):
+    # Few blinks and little noise: stray events must not count as bursts (and knock out the real
+    # blinks next to them as "too close to another").
+    from calib.calibrate import split_bursts
+    from drivers.events import EVENT_DTYPE
+
+    rng = np.random.default_rng(1)
+    blinks = np.arange(200_000, 10_000_000, 500_000 / blink_hz)
+    parts = []
+    for k, t_blink in enumerate(blinks):
+        ev = np.zeros(30_000, EVENT_DTYPE)
+        ev["t"] = t_blink + rng.integers(0, 16_000, len(ev))  # a 16 ms monitor scan
+        ev["x"], ev["y"], ev["p"] = rng.integers(0, 640, len(ev)), rng.integers(0, 360, len(ev)), k % 2
+        parts.append(ev)
+    noise = np.zeros(noise_per_s * 10, EVENT_DTYPE)
+    noise["t"] = rng.integers(0, 10_000_000, len(noise))
+    noise["x"], noise["y"], noise["p"] = (rng.integers(0, 640, len(noise)), rng.integers(0, 360, len(noise)),
+                                          rng.integers(0, 2, len(noise)))
+    cd = np.concatenate([*parts, noise])
+    bursts = split_bursts(cd[np.argsort(cd["t"], kind="stable")])
+    times, polarity = bursts["board"]
+    assert len(times) == len(blinks) and np.all(np.abs(times - blinks - 8000) < 1000)
+    assert list(polarity) == [k % 2 for k in range(len(blinks))] and len(bursts["led"][0]) == 0

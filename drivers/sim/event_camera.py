@@ -225,8 +225,8 @@ class EventSimulator:
         return new, float(cv2.minMaxLoc(cv2.absdiff(new, self._log))[1])
 
     def log_intensity(self, t: float) -> np.ndarray:
-        """The event camera's log intensity at time t (for checks)."""
-        return self._render(t)
+        """The event camera's log intensity at time t (for checks; a copy, the simulator keeps its own)."""
+        return self._render(t).copy()
 
     @property
     def contrast_thresholds(self) -> tuple[np.ndarray, np.ndarray]:

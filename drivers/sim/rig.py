@@ -51,6 +51,9 @@ class SceneConfig:
             raise ValueError(f"unknown scene {self.name!r}; known: {', '.join(SCENES)}")
         if not is_texture(self.texture):
             raise ValueError(f"unknown texture {self.texture!r}; known: {', '.join(TEXTURES)}")
+        if self.monitor_scan_s and self.name not in ("charuco", "calibration"):
+            raise ValueError(f"monitor_scan_s is for the scenes with a monitor (charuco, calibration), "
+                             f"not {self.name!r}")
 
 
 @dataclass(frozen=True)

@@ -68,6 +68,14 @@ class _LastWarp:
         return result
 
 
+def _read_only(*arrays):
+    """Cached warps are handed out again and again: no caller may change them in place."""
+    for a in arrays:
+        if a is not None:
+            a.flags.writeable = False
+    return arrays
+
+
 @dataclass(frozen=True)
 class TextureLayer:
     """A texture (with optional alpha for a foreground object) carried by a motion."""
@@ -95,7 +103,7 @@ class TextureLayer:
             alpha = None if self.alpha is None else self._sample(self.alpha, map_x, map_y, cv2.BORDER_CONSTANT)
             bands = None if self._bands is None else cv2.remap(self._bands, map_x, map_y, cv2.INTER_NEAREST,
                                                                borderMode=cv2.BORDER_REPLICATE).astype(np.intp)
-            return color, alpha, bands
+            return _read_only(color, alpha, bands)
 
         grid = ("rows", xs.tobytes(), ys.tobytes())
         color, alpha, bands = self._warps.get(grid, inv.tobytes(), warp)
@@ -136,6 +144,7 @@ class TextureLayer:
             bands = None if self._bands is None else cv2.warpPerspective(
                 self._bands, matrix, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                 borderMode=cv2.BORDER_REPLICATE).astype(np.intp)
+            color, alpha, bands = _read_only(color, alpha, bands)
             return color, alpha, (x0, y0), bands
 
         part = self._warps.get(("view", tuple(size), view_to_image.tobytes()), texture_from_view.tobytes(), warp)
