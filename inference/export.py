@@ -119,7 +119,7 @@ def network_from_torchscript(path: Path) -> EvUnroll:
     return _network(path, dict(scripted.config_dict), scripted.state_dict())
 
 
-def _is_torchscript(path: Path) -> bool:
+def is_torchscript(path: Path) -> bool:
     """Whether the file is a TorchScript archive (a zip with code and constants.pkl, which checkpoints lack)."""
     try:
         with zipfile.ZipFile(path) as archive:
@@ -135,7 +135,7 @@ def _read_checkpoint(path: Path) -> dict:
         ModelError: missing, not a torch file (or cut short), or not a checkpoint of inference.train.
     """
     path = _existing(path)
-    if _is_torchscript(path):
+    if is_torchscript(path):
         raise ModelError(f"{path}: a TorchScript model, not a training checkpoint (--pt2-from takes a model)")
     try:
         saved = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain data only: no pickle code

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -205,25 +204,24 @@ def _starting_weights(init: Path) -> tuple[dict, dict]:
     `init` is a training run's checkpoint.pt, or an exported TorchScript model (the bundled one, say),
     whose card.json beside it tells what its training cost.
     """
-    try:
-        with warnings.catch_warnings():  # torch warns before it hands an exported model to torch.jit.load
-            warnings.simplefilter("ignore", UserWarning)
+    from inference.export import is_torchscript, network_from_torchscript
+
+    if not init.is_file():
+        raise ModelError(f"{init}: no such file")
+    if not is_torchscript(init):  # one load either way: a checkpoint, or an exported model below
+        try:
             start = torch.load(init, map_location="cpu", weights_only=True)
-    except Exception:  # noqa: BLE001 - not a checkpoint: try it as an exported model
-        start = None
-    if isinstance(start, dict) and "model" in start:
+        except Exception as error:  # noqa: BLE001 - torch's message for a file that is neither
+            start, why = None, str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        else:
+            why = "no model weights in it"
+        if not (isinstance(start, dict) and "model" in start and "state" in start):
+            raise ModelError(f"{init}: neither a training checkpoint nor a TorchScript model ({why})")
         earlier = start["state"]
         steps, seconds = len(earlier["history"]), earlier.get("seconds", 0.0)
         before = earlier.get("init") or {}
     else:
-        from inference.export import network_from_torchscript
-
-        try:
-            weights = network_from_torchscript(init).state_dict()
-        except Exception as error:  # noqa: BLE001 - torch's message for a file that is neither
-            raise ModelError(f"{init}: neither a training checkpoint nor a TorchScript model "
-                             f"({str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__})"
-                             ) from None
+        weights = network_from_torchscript(init).state_dict()  # a broken export: its own one-line ModelError
         card_path = init.with_suffix(".card.json")
         training = json.loads(card_path.read_text()).get("training", {}) if card_path.is_file() else {}
         steps, seconds = training.get("steps", 0), training.get("wall_s") or 0.0

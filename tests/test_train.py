@@ -98,3 +98,19 @@ def test_a_bad_init_file_is_one_line(tmp_path, monkeypatch):
         train_module.main()
     message = str(exited.value.code)
     assert message.startswith(f"inference.train: {bad}: neither a training checkpoint") and "\n" not in message
+
+
+def test_fine_tuning_starts_from_a_checkpoint_or_an_export_and_counts_what_they_cost(tmp_path):
+    from inference.export import export_checkpoint
+
+    data = tmp_path / "data"
+    write_split(data, "train", 1)
+    config = TrainConfig(steps_per_stage=(2, 1, 0, 0), batch=1, crop=32, width=4, depth=2, checkpoint_every=1)
+    first = train(data, tmp_path / "first", config, log=lambda s: None)
+    exported = export_checkpoint(first, tmp_path / "first.pt")
+    weights = torch.load(first, weights_only=True)["model"]
+    for name, init in (("checkpoint", first), ("export", exported)):
+        again = torch.load(train(data, tmp_path / f"from-{name}", config, init=init, log=lambda s: None),
+                           weights_only=True)
+        assert again["state"]["init"]["steps"] == 3 and again["state"]["init"]["from"] == str(init)
+        assert set(again["model"]) == set(weights)  # the same network, trained on
