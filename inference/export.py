@@ -128,7 +128,7 @@ def is_torchscript(path: Path) -> bool:
         return False
 
 
-def _read_checkpoint(path: Path) -> dict:
+def read_checkpoint(path: Path) -> dict:
     """A training checkpoint's contents, checked for what an export needs.
 
     Raises:
@@ -156,7 +156,7 @@ def export_checkpoint(checkpoint: Path, out: Path = BUNDLED_MODEL, *, pt2: bool 
     Raises:
         ModelError: the checkpoint is missing, unreadable, or not one inference.train wrote.
     """
-    saved = _read_checkpoint(checkpoint)
+    saved = read_checkpoint(checkpoint)
     net = saved["network"]
     model = _network(Path(checkpoint), net, saved["model"])
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -204,32 +204,36 @@ def _starting_weights(init: Path) -> tuple[dict, dict]:
     `init` is a training run's checkpoint.pt, or an exported TorchScript model (the bundled one, say),
     whose card.json beside it tells what its training cost.
     """
-    from inference.export import is_torchscript, network_from_torchscript
+    from inference.export import is_torchscript, network_from_torchscript, read_checkpoint
 
-    if not init.is_file():
-        raise ModelError(f"{init}: no such file")
-    if not is_torchscript(init):  # one load either way: a checkpoint, or an exported model below
-        try:
-            start = torch.load(init, map_location="cpu", weights_only=True)
-        except Exception as error:  # noqa: BLE001 - torch's message for a file that is neither
-            start, why = None, str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        else:
-            why = "no model weights in it"
-        if not (isinstance(start, dict) and "model" in start and "state" in start):
-            raise ModelError(f"{init}: neither a training checkpoint nor a TorchScript model ({why})")
+    if not is_torchscript(init):
+        start = read_checkpoint(init)  # missing, unreadable or not inference.train's: one-line ModelError
         earlier = start["state"]
         steps, seconds = len(earlier["history"]), earlier.get("seconds", 0.0)
         before = earlier.get("init") or {}
     else:
         weights = network_from_torchscript(init).state_dict()  # a broken export: its own one-line ModelError
-        card_path = init.with_suffix(".card.json")
-        training = json.loads(card_path.read_text()).get("training", {}) if card_path.is_file() else {}
+        training = _card_training(init.with_suffix(".card.json"))
         steps, seconds = training.get("steps", 0), training.get("wall_s") or 0.0
         before = training.get("init") or {}
         start, earlier = {"model": weights}, {"samples": training.get("samples")}
     info = {"from": str(init), "steps": steps + before.get("steps", 0), "samples": earlier.get("samples"),
             "seconds": seconds + before.get("seconds", 0.0)}
     return start["model"], info
+
+
+def _card_training(card_path: Path) -> dict:
+    """The `training` part of an exported model's card (empty without a card)."""
+    if not card_path.is_file():
+        return {}
+    try:
+        card = json.loads(card_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ModelError(f"{card_path}: not a readable model card ({error})") from None
+    training = card.get("training", {}) if isinstance(card, dict) else None
+    if not isinstance(training, dict):
+        raise ModelError(f"{card_path}: not a model card (no training record)")
+    return training
 
 
 def _save(path: Path, model, optimiser, state: dict, config: TrainConfig) -> None:

@@ -97,7 +97,7 @@ def test_a_bad_init_file_is_one_line(tmp_path, monkeypatch):
     with pytest.raises(SystemExit) as exited:
         train_module.main()
     message = str(exited.value.code)
-    assert message.startswith(f"inference.train: {bad}: neither a training checkpoint") and "\n" not in message
+    assert message.startswith(f"inference.train: {bad}: not a checkpoint") and "\n" not in message
 
 
 def test_fine_tuning_starts_from_a_checkpoint_or_an_export_and_counts_what_they_cost(tmp_path):
@@ -114,3 +114,10 @@ def test_fine_tuning_starts_from_a_checkpoint_or_an_export_and_counts_what_they_
                            weights_only=True)
         assert again["state"]["init"]["steps"] == 3 and again["state"]["init"]["from"] == str(init)
         assert set(again["model"]) == set(weights)  # the same network, trained on
+    import pytest
+
+    from inference.errors import ModelError
+
+    exported.with_suffix(".card.json").write_text("{not json")
+    with pytest.raises(ModelError, match="not a readable model card"):
+        train(data, tmp_path / "from-bad-card", config, init=exported, log=lambda s: None)

@@ -175,7 +175,6 @@ class Gate:
         return np.sort(np.concatenate([inner, own]))
 
 
-
 @dataclass(frozen=True)
 class Scanned:
     """Another modulation reaching a texture's rows band by band over `scan_s`, top to bottom.

@@ -44,15 +44,15 @@ class SceneConfig:
     monitor_scan_s: float = 0.0
 
     def __post_init__(self) -> None:
-        from drivers.sim.scenes import SCENES
+        from drivers.sim.scenes import MONITOR_SCENES, SCENES
         from drivers.sim.textures import TEXTURES, is_texture
 
         if self.name not in SCENES:
             raise ValueError(f"unknown scene {self.name!r}; known: {', '.join(SCENES)}")
         if not is_texture(self.texture):
             raise ValueError(f"unknown texture {self.texture!r}; known: {', '.join(TEXTURES)}")
-        if self.monitor_scan_s and self.name not in ("charuco", "calibration"):
-            raise ValueError(f"monitor_scan_s is for the scenes with a monitor (charuco, calibration), "
+        if self.monitor_scan_s and self.name not in MONITOR_SCENES:
+            raise ValueError(f"monitor_scan_s is for the scenes with a monitor ({', '.join(MONITOR_SCENES)}), "
                              f"not {self.name!r}")
 
 

@@ -24,7 +24,7 @@ from drivers.sim.motion import Blink, Gate, IrregularBlink, PoseSequence, Scanne
 from drivers.sim.scene import BladeLayer, Scene, TextureLayer
 from drivers.sim.textures import FILE_TEXTURE, TEXTURES, charuco_board_image, is_texture, load_texture
 
-__all__ = ["SCENES", "make_scene"]
+__all__ = ["MONITOR_SCENES", "SCENES", "make_scene"]
 
 _OPTICAL_BLUR_SIGMA = 0.8  # px: real lenses never deliver texel-sharp edges
 
@@ -98,7 +98,7 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
     layers, extra = _BUILDERS[name](request)
     params = dict(seed=seed, speed=speed, texture=texture, color=color)
     params.update(extra)
-    if monitor_scan_s and name in ("charuco", "calibration"):
+    if monitor_scan_s and name in MONITOR_SCENES:
         params["monitor_scan_s"] = monitor_scan_s
     return Scene(size=size, layers=layers, name=name, params=params)
 
@@ -188,6 +188,7 @@ def _calibration(r: _Request) -> Built:
 _BUILDERS = {"pan": _pan, "translate": _translate, "objects": _objects, "blade": _blade, "city": _city,
              "static": _static, "charuco": _charuco, "led": _led, "calibration": _calibration}
 SCENES = tuple(_BUILDERS)
+MONITOR_SCENES = ("charuco", "calibration")  # the scenes whose board is on a monitor (`monitor_scan_s`)
 
 
 def _city_layers(size, seed, color, speed) -> tuple[TextureLayer, BladeLayer]:
