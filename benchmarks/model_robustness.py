@@ -5,7 +5,7 @@ sets (+4.7 dB). This looks for the shared assumption: it takes the photograph he
 fixed seeds) and changes one thing at a time: faster motion, event times floored to a coarser clock (a
 frame-based event generator), timestamp jitter, half the events dropped (a higher threshold), Eq. 4 given
 a wrong contrast. Prints RS, Eq. 4 and model PSNR and the gain for each (mean over every target time).
-Needs the photographs (`make photos`); about 20 s per variant at the default 24 samples on 2 cores.
+Needs the photographs (`make system-packages`); about 20 s per variant at the default 24 samples on 2 cores.
 """
 
 from __future__ import annotations

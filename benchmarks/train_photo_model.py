@@ -20,7 +20,7 @@ Steps, each resumable (rerun the same command after a stop and it goes on where 
    threads (and on the GPU, where there is one). The last lines name the best model whose CPU time
    is within 1 s per GS frame: the one to bundle (copy its files over `inference/models/evunroll-small.*`).
 
-Needs the photographs installed (`make photos`), or on a machine that cannot install them a copy
+Needs the photographs installed (`make system-packages`), or on a machine that cannot install them a copy
 (`python -m inference.photos --copy-to data/photos` here, carry `data/photos`, and run with
 `RIG_PHOTOS=data/photos`); with scikit-image's alone it says so and goes on. On a GPU machine the
 venv needs a CUDA build of torch 2.13 (the project pins a CPU build): without one it trains on the CPU.
@@ -87,7 +87,7 @@ def make_data(out: Path, budget: Budget, workers: int, log) -> None:
             counts[photo.collection] = counts.get(photo.collection, 0) + 1
     log("training photographs: " + ", ".join(f"{c} {n}" for c, n in counts.items()))
     if set(counts) == {"scikit-image"}:
-        log("WARNING: only scikit-image's photographs: install them (make photos) or set RIG_PHOTOS to a copy "
+        log("WARNING: only scikit-image's photographs: install them (make system-packages) or set RIG_PHOTOS to a copy "
             "(python -m inference.photos --copy-to DIR)")
     out.mkdir(parents=True, exist_ok=True)
     jobs = []

@@ -5,8 +5,15 @@ into RS pixels and onto the RS clock. The steps live in `calib.time_sync`, `cali
 `calib.homography`, and `calib.calibrate` runs them on a session.
 """
 
-from calib.calibration import Calibration as Calibration
-from calib.calibration import load as load
-from calib.calibration import save as save
+from drivers.lazy import lazy_exports
+
+# Imported on first use (drivers.lazy): importing the package stays cheap.
+_EXPORTS = {
+    "Calibration": "calib.calibration",
+    "load": "calib.calibration",
+    "save": "calib.calibration",
+}
 
 __all__ = ["Calibration", "load", "save"]
+
+__getattr__ = lazy_exports(__name__, _EXPORTS)

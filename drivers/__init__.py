@@ -4,15 +4,20 @@ Public codec API: `read_events`, `iter_events`, `write_raw`, the event dtypes, a
 stream-level `StreamDecoder` / `StreamEncoder` used on packets.
 """
 
-from drivers.event_files import iter_events as iter_events
-from drivers.event_files import read_events as read_events
-from drivers.event_files import read_raw_header as read_raw_header
-from drivers.event_files import write_raw as write_raw
-from drivers.events import EVENT_DTYPE as EVENT_DTYPE
-from drivers.events import TRIGGER_DTYPE as TRIGGER_DTYPE
-from drivers.events import EventData as EventData
-from drivers.stream_decoder import StreamDecoder as StreamDecoder
-from drivers.stream_encoder import StreamEncoder as StreamEncoder
+from drivers.lazy import lazy_exports
+
+# Imported on first use (drivers.lazy): importing the package stays cheap.
+_EXPORTS = {
+    "iter_events": "drivers.event_files",
+    "read_events": "drivers.event_files",
+    "read_raw_header": "drivers.event_files",
+    "write_raw": "drivers.event_files",
+    "EVENT_DTYPE": "drivers.events",
+    "TRIGGER_DTYPE": "drivers.events",
+    "EventData": "drivers.events",
+    "StreamDecoder": "drivers.stream_decoder",
+    "StreamEncoder": "drivers.stream_encoder",
+}
 
 __all__ = [
     "EVENT_DTYPE",
@@ -25,3 +30,5 @@ __all__ = [
     "read_raw_header",
     "write_raw",
 ]
+
+__getattr__ = lazy_exports(__name__, _EXPORTS)

@@ -38,6 +38,10 @@ class SessionError(RigError):
     """A recorded session cannot be read or written."""
 
 
+class SessionInProgressError(SessionError):
+    """The session is still being recorded: it has no summary (index) until the recording ends."""
+
+
 class DeviceError(RigError):
     """A camera or sync box is absent, busy, or its SDK is not installed."""
 

@@ -18,7 +18,6 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from drivers.stream_decoder import StreamDecoder
 
 __all__ = [
     "DecodedPacket",
@@ -168,6 +167,8 @@ class DecodedPacket:
 
 def decode_packets(packets: Iterable[EventPacket]) -> Iterator[DecodedPacket]:
     """Decode a packet stream in order, yielding each packet with its CD and trigger arrays."""
+    from drivers.stream_decoder import StreamDecoder  # numba-compiled: imported where events are decoded
+
     decoder: StreamDecoder | None = None
     for packet in packets:
         if decoder is None:

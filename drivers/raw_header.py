@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 from drivers.errors import DecodeError
 
-__all__ = ["ENCODINGS", "RawHeader", "format_raw_header", "parse_raw_header"]
+__all__ = ["ENCODINGS", "RawHeader", "format_raw_header", "is_event_file", "parse_raw_header"]
 
 ENCODINGS = ("EVT3", "EVT2", "EVT21")
 _LEGACY_EVT = {"2.0": "EVT2", "2.1": "EVT21", "3.0": "EVT3"}
@@ -100,6 +100,19 @@ def _to_int(value: str | None, what: str, source: object) -> int | None:
         return int(value, 0)
     except ValueError:
         raise DecodeError(source, f"header {what} {value!r} is not a number") from None
+
+
+def is_event_file(path) -> bool:
+    """Whether the file starts as a Prophesee RAW or DAT file does: with `% key value` header lines.
+
+    A cheap sniff (one read, no decoding) so that a tool given the wrong kind of file can say which it got.
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_MAX_HEADER_BYTES)
+    except OSError:
+        return False
+    return bool(split_header_lines(head)[0])
 
 
 def parse_raw_header(data: bytes, source: object = None) -> RawHeader:

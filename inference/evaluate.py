@@ -8,7 +8,7 @@ per RS frame so the per-frame work is shared as in use). The held-out sets are g
 use from fixed seeds and textures never used in training (`inference.dataset`), so anyone gets the
 same numbers. The table goes into the model card (`<model>.card.json` and `.card.md`).
 
-Where photographs are installed (`inference.photos`, `make photos`), two more held-out sets are
+Where photographs are installed (`inference.photos`, `make system-packages`), two more held-out sets are
 scored: photographs the training split never uses, with the fitted sensor noise (clean) and with
 4-20x its background rates (noisy), targets at the first, middle and last row's time. Every set
 also gets a per-subset table (`subset_table`): global / object / mixed motion and, where the

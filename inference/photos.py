@@ -4,7 +4,7 @@ The correction model must hold up on real scenes, not just our procedural textur
 draws scene textures from photographs. Nothing is downloaded: this module only looks for
 collections that Debian packages and Python wheels put on disk, and uses whatever it finds
 (`python -m inference.photos` lists them). Install the Debian ones with
-`apt-get install mate-backgrounds plasma-workspace-wallpapers` (`make photos` does it as root).
+`apt-get install mate-backgrounds plasma-workspace-wallpapers` (`make system-packages` does it as root).
 For a machine that cannot install them (an offline GPU box), `python -m inference.photos --copy-to
 DIR` copies the chosen files (13 MB) into DIR in the same layout, and `RIG_PHOTOS=DIR` there makes
 this module read them from DIR instead of the system folders (same names, so the same split).
@@ -165,7 +165,7 @@ def photo_split(split: str, photos: list[Photo] | None = None) -> tuple[str, ...
     chosen = tuple(p.texture for p in photos if p.split == split)
     if not any(p.collection != "scikit-image" for p in photos if p.split == split):
         raise DataError(f"no photographs for the {split} split are installed: install mate-backgrounds and "
-                        "plasma-workspace-wallpapers (make photos), or use --textures builtin")
+                        "plasma-workspace-wallpapers (make system-packages), or use --textures builtin")
     return chosen
 
 
@@ -197,7 +197,7 @@ def main() -> None:
     print(f"{len(photos)} photographs: {counts['train']} train, {counts['eval']} eval")
     missing = [c.package for c in COLLECTIONS if not Path(c.root).is_dir()]
     if missing:
-        print("not installed: " + ", ".join(missing) + " (apt-get install them; make photos)")
+        print("not installed: " + ", ".join(missing) + " (apt-get install them; make system-packages)")
 
 
 if __name__ == "__main__":

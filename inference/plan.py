@@ -130,6 +130,7 @@ def plan_correction(session: str | os.PathLike, calibration: Calibration | str |
         calibration = load_calibration(calibration)
     with SessionReader(session) as reader:
         total, camera_line_time_us = _check_session(reader, calibration, source)
+        selected = _selected_frames(session, total, frames)  # before the clock: that reads the session
         calibration, clock = session_clock(reader, calibration)
     _warn_about_clock(session, clock)
     line_time_us = calibration.line_time_us or camera_line_time_us
@@ -137,8 +138,17 @@ def plan_correction(session: str | os.PathLike, calibration: Calibration | str |
         warnings.warn(f"{source}: no measured line time; using the camera's {line_time_us:.3f} us "
                       "(run `rig calibrate line-time`)", stacklevel=2)
     # A fresh copy: the calibration caches its pixel maps on first use, which a shipped shard need not carry.
-    return CorrectionPlan(session=session, calibration=dataclasses.replace(calibration), frames=range(total)[frames],
+    return CorrectionPlan(session=session, calibration=dataclasses.replace(calibration), frames=selected,
                           times=times, line_time_us=line_time_us, calibration_source=source, clock=clock)
+
+
+def _selected_frames(session: Path, total: int, frames: slice) -> range:
+    selected = range(total)[frames]
+    if not selected:
+        asked = f"{'' if frames.start is None else frames.start}:{'' if frames.stop is None else frames.stop}"
+        raise SessionError(f"{session}: frames {asked} select none of its {total} RS frames; give a range "
+                           f"A:B with 0 <= A < B <= {total}")
+    return selected
 
 
 def _check_session(reader: SessionReader, calibration: Calibration, source: str) -> tuple[int, float]:

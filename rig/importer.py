@@ -198,9 +198,9 @@ def import_session(out: str | os.PathLike, *, events: str | os.PathLike | None =
     if bag is not None and events is not None:
         raise CaptureImportError("give the events either in --bag or with --events, not both")
     if frames is not None and frame_times is None:
-        raise CaptureImportError("--frames needs --frame-times TIMES.csv")
+        raise CaptureImportError("--images needs --frame-times TIMES.csv")
     if events is None and frames is None and bag is None:
-        raise CaptureImportError("nothing to import: give --bag, or --events and/or --frames with --frame-times")
+        raise CaptureImportError("nothing to import: give --bag, or --events and/or --images with --frame-times")
     out = Path(out)
     totals: dict[str, int | None] = {"frames": None, "event packets": None}
     # Validate what can be validated before writing anything.
@@ -230,7 +230,7 @@ def import_session(out: str | os.PathLike, *, events: str | os.PathLike | None =
             clocks = "ROS 2 bag: host times are the bag's receive times; event times the sensor's clock"
             if image_topic is not None:
                 if frames is not None:
-                    raise CaptureImportError(f"{bag} has frames on {image_topic}: leave out --frames, or choose "
+                    raise CaptureImportError(f"{bag} has frames on {image_topic}: leave out --images, or choose "
                                              "another bag")
                 timing = timing or FrameTiming()
                 if len(readouts) == 1 and timing.rows is None and timing.exposure_us is None:

@@ -56,6 +56,7 @@ def _png_uri(figure) -> str:
 def _scores_plot(per_frame: list[dict]) -> str | None:
     """PSNR and SSIM per RS frame, RS input against corrected, as a PNG data URI (None without truth)."""
     from matplotlib.figure import Figure  # no pyplot: no global backend state
+    from matplotlib.ticker import MaxNLocator
 
     scored = [r for r in per_frame if "psnr_rs" in r]
     if not scored:
@@ -66,6 +67,7 @@ def _scores_plot(per_frame: list[dict]) -> str | None:
         axis.plot(frames, [r[f"{key}_rs"] for r in scored], "o-", color="#c0392b", label="RS input")
         axis.plot(frames, [r[f"{key}_corrected"] for r in scored], "o-", color="#1e8449", label="corrected")
         axis.set_xlabel("RS frame")
+        axis.xaxis.set_major_locator(MaxNLocator(integer=True))  # frames are whole: no tick at frame 2.5
         axis.set_ylabel(f"{key.upper()} {unit}".strip())
         axis.grid(alpha=0.3)
         axis.legend()
@@ -103,8 +105,39 @@ def _table(rows: list[tuple[str, object]]) -> str:
     return f"<table>{cells}</table>"
 
 
-def _fmt(value, digits: int = 4) -> str:
-    return f"{value:.{digits}g}" if isinstance(value, float) else str(value)
+_UNITS = (("_us", "us", 4), ("_px", "px", 3), ("_rows", "rows", 4), ("_ppm", "ppm", 3))
+
+
+def _fmt(key: str, value) -> str:
+    """A number for people: its unit from the key's suffix and digits to its precision, so that a clock scale
+    of 0.99998 or a line time of 40.0014 us is never rounded to a bare 1 or 40."""
+    if isinstance(value, bool) or not isinstance(value, float):
+        return str(value)
+    if key == "scale":
+        return f"{value:.9f} ({(value - 1) * 1e6:+.3f} ppm)"
+    if key == "disagreement":
+        return f"{value:+.4%}"
+    for suffix, unit, digits in _UNITS:
+        if key.endswith(suffix):
+            return f"{value:.{digits}f} {unit}"
+    return f"{value:.6g}"
+
+
+def _label(key: str) -> str:
+    """A key as words, without the unit suffix that its formatted value already shows."""
+    for suffix, _, _ in _UNITS:
+        key = key.removesuffix(suffix)
+    return key.replace("_", " ")
+
+
+def _clock_text(clock: dict) -> str:
+    """The clock a correction used (its own sync, or the calibration's), as one line of named values."""
+    if not clock:
+        return "the calibration's"
+    source = clock.get("source")
+    rest = "; ".join(f"{_label(key)} {_fmt(key, value)}" for key, value in clock.items()
+                     if key != "source" and value is not None)
+    return f"from {source}: {rest}" if source else rest
 
 
 _CSS = """
@@ -175,11 +208,11 @@ def _calibration_section(calibration: dict, calibration_path: Path, correction: 
         rows.append(("line time", f"{calibration['line_time_us']:.4f} us"))
     if h is not None:
         rows.append(("homography event -> RS", " / ".join(" ".join(f"{v:+.5g}" for v in row) for row in h)))
-    rows.append(("clock used for this session", json.dumps(correction.get("clock", {}))))
+    rows.append(("clock used for this session", _clock_text(correction.get("clock") or {})))
     parts = ["<h2>Calibration</h2>", _table(rows)]
     residuals = calibration.get("residuals") or {}
     if residuals:
-        parts.append("<h3>Residuals</h3>" + _table([(f"{step}: {key}", _fmt(value)) for step, values in
+        parts.append("<h3>Residuals</h3>" + _table([(f"{step}: {key}", _fmt(key, value)) for step, values in
                                                    residuals.items() if isinstance(values, dict)
                                                    for key, value in values.items()
                                                    if isinstance(value, int | float | str | bool)]))
@@ -208,7 +241,7 @@ def _provenance_section(correction: dict, session: Path, calibration: dict, cali
         rows.append(("model", f"{model} ({model.stat().st_size / 1e6:.1f} MB, SHA-256 {file_digest(model)})"))
     rows += [("device", correction.get("device")),
              ("speed", f"{correction.get('gs_frames_per_s')} GS frames/s ({correction.get('seconds')} s)"),
-             ("line time used", f"{correction.get('line_time_us')} us")]
+             ("line time used", _fmt("line_time_us", correction.get("line_time_us")))]
     rows += [(k, v) for k, v in (extra or {}).items()]
     return ["<h2>Provenance</h2>", _table(rows)]
 

@@ -8,9 +8,23 @@ from drivers.interface import decode_packets
 from drivers.session import messages
 from drivers.session.reader import SessionReader
 
-__all__ = ["CALIBRATION_ATTACHMENT", "summarize_session"]
+__all__ = ["CALIBRATION_ATTACHMENT", "summarize_in_progress", "summarize_session"]
 
 CALIBRATION_ATTACHMENT = "calibration.json"
+
+
+def summarize_in_progress(path: str | os.PathLike) -> dict:
+    """What a session still being recorded holds so far: the messages of its complete chunks (read as
+    `rig recover` reads a file without a summary), without decoding the events."""
+    from drivers.session.recover import survey_session
+
+    survey = survey_session(path)
+    start, end = survey.start_ns, survey.end_ns
+    duration = (end - start) / 1e9 if start is not None and end is not None and end > start else 0.0
+    return {"file": str(path), "in_progress": True, "topics": dict(sorted(survey.messages.items())),
+            "duration_s": duration, "chunks": survey.chunks_kept, "bytes": survey.bytes_total,
+            "frames": survey.messages.get(messages.IMAGE_TOPIC, 0),
+            "event_packets": survey.messages.get(messages.EVENTS_TOPIC, 0)}
 
 
 def summarize_session(path: str | os.PathLike) -> dict:

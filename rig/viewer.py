@@ -18,6 +18,7 @@ from drivers.events import event_image
 from drivers.interface import decode_packets
 from drivers.session import messages
 from drivers.session.reader import SessionReader
+from rig.viewer_target import ViewerTarget, viewer_target
 
 __all__ = ["blueprint", "session_to_rerun"]
 
@@ -46,23 +47,23 @@ def blueprint(*, corrected: bool, truth: bool):
                          rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
 
 
-def session_to_rerun(session_path: str | os.PathLike, rrd_path: str | os.PathLike | None = None, *,
-                     window_us: int = 5000, spawn: bool = False, corrected: str | os.PathLike | None = None) -> int:
-    """Log a session to rerun: to an .rrd file, or to a spawned viewer. Returns the number of items logged.
+def session_to_rerun(session_path: str | os.PathLike, target: str | os.PathLike | ViewerTarget, *,
+                     window_us: int = 5000, corrected: str | os.PathLike | None = None) -> int:
+    """Log a session to rerun: to an .rrd file (a path) or a viewer (`rig.viewer_target`). Returns the number
+    of items logged.
 
     `corrected`: the corrected.mcap `rig correct` wrote for this session; its GS frames join the timelines.
     """
     import rerun as rr
 
+    if not isinstance(target, ViewerTarget):
+        target = viewer_target(rrd=target)
     session_path = Path(session_path)
     rec = rr.RecordingStream("hybrid_rig", recording_id=session_path.stem)
     with SessionReader(session_path) as session:
         has_truth = bool(session.topic_counts().get(messages.TRUTH_IMAGE_TOPIC))
     layout = blueprint(corrected=corrected is not None, truth=has_truth)
-    if rrd_path is not None:
-        rec.save(str(rrd_path), default_blueprint=layout)
-    elif spawn:
-        rec.spawn(default_blueprint=layout)
+    target.attach(rec, layout)
     logged = 0
 
     def at(host_ns: int, clock: str, sensor_ns: int) -> None:

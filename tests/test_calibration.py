@@ -208,7 +208,7 @@ def _import_capture(path, tmp_path, *, until_tau_s: float | None = None, clock: 
     (tmp_path / "times.csv").write_text("\n".join(rows) + "\n")
     drivers.write_raw(tmp_path / "events.raw", cd, tr, width=640, height=360)
     session = tmp_path / "imported.mcap"
-    assert main(["import", "--events", str(tmp_path / "events.raw"), "--frames", str(frames_dir),
+    assert main(["import", "--events", str(tmp_path / "events.raw"), "--images", str(frames_dir),
                  "--frame-times", str(tmp_path / "times.csv"), "--out", str(session)]) == 0
     return session
 

@@ -127,7 +127,7 @@ def _imported_capture(tmp_path, rig, seconds: float) -> tuple:
                     f"{f.line_time_ns / 1000:g}")
     (tmp_path / "times.csv").write_text("\n".join(rows) + "\n")
     session = tmp_path / "imported.mcap"
-    assert main(["import", "--events", str(tmp_path / "events.raw"), "--frames", str(folder), "--frame-times",
+    assert main(["import", "--events", str(tmp_path / "events.raw"), "--images", str(folder), "--frame-times",
                  str(tmp_path / "times.csv"), "--out", str(session)]) == 0
     return session, frames
 

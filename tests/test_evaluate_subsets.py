@@ -6,7 +6,9 @@ import pytest
 
 from inference import Unroller
 from inference.dataset import PHOTO_TARGET_ROWS
+from inference.errors import DataError
 from inference.evaluate import PHOTO_HELD_OUT, evaluate_sets, format_subset_table, split_motions, subset_table
+from inference.photos import photo_split
 
 
 def _record(sample: int, target: int, motion: str, rs: float, physics: float, full: float) -> dict:
@@ -29,6 +31,11 @@ def test_subsets_group_by_motion_and_row():
 
 
 def test_photograph_sets_are_scored_per_subset(tmp_path):
+    try:
+        photo_split("eval")
+    except DataError:  # installed by the set-up, never by a test
+        pytest.skip("no photographs installed: Debian's mate-backgrounds and plasma-workspace-wallpapers "
+                    "(as root: make system-packages)")
     logs = []
     sizes = {"test-clean": 0, "test-noisy": 0, "photos-clean": 1, "photos-noisy": 1}
     scored = evaluate_sets(Unroller.load(), tmp_path, sizes=sizes, log=logs.append)

@@ -59,7 +59,7 @@ def _frame_dir(tmp_path, n=4, size=(64, 48)):
 def test_frames_with_times_import(tmp_path):
     d, csv = _frame_dir(tmp_path)
     out = tmp_path / "frames.mcap"
-    assert main(["import", "--frames", str(d), "--frame-times", str(csv), "--out", str(out)]) == 0
+    assert main(["import", "--images", str(d), "--frame-times", str(csv), "--out", str(out)]) == 0
     with SessionReader(out) as s:
         frames = list(s.frames())
     assert [f.exposure_start_ns for f in frames] == [(1000 + 50000 * k) * 1000 for k in range(4)]
@@ -86,7 +86,7 @@ def test_bad_frame_lists_are_one_line_errors(tmp_path, capsys, damage, message):
     else:
         csv.write_text(csv.read_text().replace("line_time_us", "line_us"))
     out = tmp_path / "bad.mcap"
-    assert main(["import", "--frames", str(d), "--frame-times", str(csv), "--out", str(out)]) == 1
+    assert main(["import", "--images", str(d), "--frame-times", str(csv), "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert not out.exists()

@@ -69,7 +69,7 @@ def test_no_photographs_is_one_clear_error(monkeypatch, capsys):
     monkeypatch.setattr(photos, "find_photos", lambda **_: [])
     monkeypatch.setattr("sys.argv", ["inference.dataset", "--split", "train", "--samples", "1", "--out", "x",
                                      "--textures", "photos"])
-    with pytest.raises(SystemExit, match=r"inference.dataset: no photographs .*\(make photos\)"):
+    with pytest.raises(SystemExit, match=r"inference.dataset: no photographs .*\(make system-packages\)"):
         dataset.main()
 
 

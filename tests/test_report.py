@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
-import subprocess
 
 import av
 import numpy as np
@@ -185,26 +183,12 @@ def test_comparison_streams_the_truth():
     assert len(held) < 100  # read only as far as the last target needed
 
 
-def _chromium() -> str | None:
-    """The Debian chromium: found, or installed when this runs as root with apt; None otherwise."""
-    found = shutil.which("chromium")
-    if found or os.name != "posix" or os.geteuid() != 0 or not shutil.which("apt-get"):
-        return found
-    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
-    for command in (["apt-get", "install", "-y", "-q", "chromium"], ["apt-get", "update", "-q"],
-                    ["apt-get", "install", "-y", "-q", "chromium"]):
-        subprocess.run(command, env=env, capture_output=True, timeout=600, check=False)
-        if shutil.which("chromium"):
-            break
-    return shutil.which("chromium")
-
-
 def test_report_page_in_headless_chromium(corrected, tmp_path):
     """The page in a real browser: no console errors, every video decodes frames, the screenshot is not blank."""
     playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (the dev extra)")
-    executable = _chromium()
-    if executable is None:
-        pytest.skip("no chromium (Debian package `chromium`) and it cannot be installed here (needs root and apt)")
+    executable = shutil.which("chromium")
+    if executable is None:  # installed by the set-up, never by a test
+        pytest.skip("no chromium on PATH: install Debian's `chromium` (as root: make system-packages)")
     from rig.report import build_report
 
     root, calib, report = corrected

@@ -19,9 +19,10 @@ import numpy as np
 from mcap.reader import SeekingReader
 from mcap_ros2.decoder import DecoderFactory
 
-from drivers.errors import SessionError
+from drivers.errors import SessionError, SessionInProgressError
 from drivers.interface import EventPacket, RSFrame
 from drivers.session import messages
+from drivers.session.in_progress import is_being_written
 from drivers.session.recover import survey_session
 
 __all__ = ["SessionReader", "SyncMarker"]
@@ -43,6 +44,8 @@ class SessionReader:
 
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = Path(path)
+        if self.path.is_dir():
+            raise SessionError(_not_a_session(self.path))
         try:
             self._file = open(self.path, "rb")  # noqa: SIM115 - closed in close()
         except OSError as error:
@@ -55,7 +58,11 @@ class SessionReader:
             if ends_as_mcap:
                 raise SessionError(f"{self.path}: session start is damaged (wrong magic bytes); "
                                    f"`rig recover {self.path} --out fixed.mcap` keeps every intact chunk")
-            raise SessionError(f"{self.path}: not an MCAP file (wrong magic bytes)")
+            raise SessionError(_not_a_session(self.path))
+        if is_being_written(self.path):  # no summary yet, and none is missing: not damage
+            self._file.close()
+            raise SessionInProgressError(f"{self.path}: still being recorded (it has no index until the recording "
+                                         "ends); wait for it to finish (`rig info` shows what is written so far)")
         self._file.seek(0)
         self._reader = SeekingReader(self._file, validate_crcs=True, decoder_factories=[DecoderFactory()])
         try:
@@ -193,6 +200,21 @@ class SessionReader:
             except (ValueError, TypeError, AttributeError) as error:
                 raise SessionError(f"{self.path}: bad sync marker at log time {message.log_time}: {error}") from None
         return out
+
+
+def _not_a_session(path: Path) -> str:
+    """What a file that is not a session is, as far as its name and first bytes tell, and how to make one."""
+    from drivers.raw_header import is_event_file
+
+    if is_event_file(path):
+        return (f"{path}: a Prophesee RAW/DAT event recording, not a session (MCAP); make one with "
+                f"`rig import --events {path} --out session.mcap` (with --images or --bag for the RS frames)")
+    if path.suffix.lower() in (".db3", ".bag") or (path / "metadata.yaml").exists():
+        return (f"{path}: a ROS bag, not a session (MCAP); make one with "
+                f"`rig import --bag {path} --out session.mcap`")
+    if path.is_dir():
+        return f"{path}: a folder, not a session file (.mcap)"
+    return f"{path}: not a session: not an MCAP file (wrong magic bytes)"
 
 
 def _corrupt(path: Path, part: str, error: Exception) -> SessionError:

@@ -136,6 +136,7 @@ class RecoveryReport:
     lost_records: list[str] = field(default_factory=list)  # metadata/attachments lost, by name where known
     index_used: bool = False  # the summary was intact and guided the reading
     start_ns: int | None = None
+    end_ns: int | None = None  # the last log time of the messages kept
 
     @property
     def bytes_lost(self) -> int:
@@ -498,6 +499,8 @@ class _Salvage:
                 kept[cid] = kept.get(cid, 0) + n
             if item.t0 is not None:
                 first = item.t0 if first is None else min(first, item.t0)
+            if item.t1 is not None:
+                report.end_ns = item.t1 if report.end_ns is None else max(report.end_ns, item.t1)
         for cid, n in kept.items():
             if cid in self.channels:
                 report.messages[self.channels[cid].topic] = report.messages.get(self.channels[cid].topic, 0) + n

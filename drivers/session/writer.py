@@ -40,6 +40,7 @@ from mcap.writer import Writer as McapWriter
 from drivers.errors import SessionError
 from drivers.interface import EventPacket, RSFrame
 from drivers.session import messages
+from drivers.session.in_progress import hold_write_lock
 
 __all__ = ["COMPRESSIONS", "SOFTWARE_VERSION", "SessionWriter"]
 
@@ -65,6 +66,9 @@ class _BufferedOutput:
 
     def write(self, data) -> None:
         self._file.write(data)
+
+    def fileno(self) -> int:
+        return self._file.fileno()
 
     def commit(self) -> None:
         self._file.flush()
@@ -105,6 +109,9 @@ class _DirectOutput:
                 return None
             raise
         return cls(fd)
+
+    def fileno(self) -> int:
+        return self._fd
 
     def write(self, data) -> None:
         data = memoryview(data).cast("B")
@@ -158,7 +165,9 @@ class _DirectOutput:
 
 
 def _open_output(path: Path):
-    return _DirectOutput.open(path) or _BufferedOutput(path)
+    output = _DirectOutput.open(path) or _BufferedOutput(path)
+    hold_write_lock(output.fileno())  # readers say "still being recorded", not "cut short" (in_progress.py)
+    return output
 
 
 class _Compressor:

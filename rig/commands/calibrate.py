@@ -16,9 +16,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rig.commands import require_file
 from rig.commands.record import _size
 
 STEPS = ("sync", "line-time", "homography", "all")
+BOARD = "charuco:9x6:DICT_4X4_50:0.75"
+BOARD_HELP = f"the board: charuco:COLSxROWS:ARUCO_DICT:MARKER/SQUARE (default {BOARD})"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -26,18 +29,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     steps = p.add_subparsers(dest="step", required=True, metavar="STEP")
     board = steps.add_parser("board", help="write the ChArUco board image to show on the monitor")
-    board.add_argument("--out", required=True, type=Path)
+    board.add_argument("--out", required=True, type=Path, help="image file to write (.png)")
     board.add_argument("--size", type=_size, default=(1920, 1080), help="image WIDTHxHEIGHT (default 1920x1080)")
-    board.add_argument("--board", default="charuco:9x6:DICT_4X4_50:0.75")
+    board.add_argument("--board", default=BOARD, help=BOARD_HELP)
     board.set_defaults(run=run_board)
     for step in STEPS:
         s = steps.add_parser(step, help=f"{step} from a session")
-        s.add_argument("session", type=Path)
+        s.add_argument("session", type=Path, help="the session (.mcap) to calibrate from")
         s.add_argument("--out", required=True, type=Path, help="calibration file to write or update (.json)")
-        s.add_argument("--board", default="charuco:9x6:DICT_4X4_50:0.75", help="the board shown (homography)")
         s.add_argument("--channel", type=int, help="trigger channel (default: any)")
-        s.add_argument("--method", choices=["ransac", "lmeds"], default="ransac", help="homography estimator")
-        s.add_argument("--no-plots", action="store_true")
+        s.add_argument("--no-plots", action="store_true", help="write no residual plots beside the file")
+        # Without the trigger wire the sync and the line time rest on the board's blinks, so every step has these.
+        g = s.add_argument_group("board" if step in ("homography", "all") else
+                                 "board (used for the sync and the line time only without the trigger wire)")
+        g.add_argument("--board", default=BOARD, help=BOARD_HELP)
+        g.add_argument("--method", choices=["ransac", "lmeds"], default="ransac",
+                       help="homography estimator (default ransac)")
         s.set_defaults(run=run_step)
 
 
@@ -54,6 +61,7 @@ def run_board(args: argparse.Namespace) -> int:
 
 
 def run_step(args: argparse.Namespace) -> int:
+    require_file(args.session, "session file")
     from calib import calibrate as cal
     from calib.homography import BoardSpec
     from rig import progress

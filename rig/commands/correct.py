@@ -21,6 +21,10 @@ import sys
 from pathlib import Path
 
 from drivers.errors import RigError
+from rig.commands import require_file
+
+# The output kinds of inference.sinks.SINKS, named here so that `--help` imports no sink (a test keeps them equal).
+OUTPUTS = ("png", "mp4", "mcap", "rerun")
 
 
 def _frames(text: str) -> slice:
@@ -32,6 +36,8 @@ def _frames(text: str) -> slice:
         return slice(parts[0], parts[0] + 1)
     if len(parts) != 2:
         raise argparse.ArgumentTypeError(f"--frames: expected A:B (frame indexes), not {text!r}")
+    if None not in parts and 0 <= parts[0] and parts[1] <= parts[0]:
+        raise argparse.ArgumentTypeError(f"--frames {text}: selects no frame (A:B is A up to, not including, B)")
     return slice(parts[0], parts[1])
 
 
@@ -46,19 +52,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     times.add_argument("--times", default="8", help="GS frames per RS frame (N), or fractions of the readout "
                        "window (0,0.5,1); default 8")
     times.add_argument("--times-us", help="absolute target times, RS clock microseconds, comma-separated")
-    p.add_argument("--frames", type=_frames, default=slice(None), help="frames A:B (or one index)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda (in-process)")
+    p.add_argument("--frames", type=_frames, default=slice(None), metavar="A:B",
+                   help="the RS frames to correct: indexes A up to B (A: or :B open; one index N: that frame); "
+                   "default all")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (in-process; default cpu)")
     p.add_argument("--model", type=Path, help="a TorchScript EvUnroll export (default: the bundled model)")
-    p.add_argument("--tile", type=int, default=1024, help="tile size in pixels for large frames (0: no tiling)")
-    p.add_argument("--outputs", default="png,mp4,mcap,rerun", help="which outputs to write")
-    p.add_argument("--fps", type=float, default=30.0, help="frame rate of the MP4")
+    p.add_argument("--tile", type=int, default=1024, help="tile size in pixels for large frames (0: no tiling; "
+                   "default 1024)")
+    p.add_argument("--outputs", default=",".join(OUTPUTS), help=f"which outputs to write, comma-separated, of "
+                   f"{', '.join(OUTPUTS)} (default: all)")
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate of the MP4 (default 30)")
     p.add_argument("--report", action="store_true", help="also write DIR/index.html: one self-contained page with "
                    "the videos, side-by-side stills, scores, calibration and provenance (rig/report.py)")
     p.add_argument("--ray", nargs="?", const="", metavar="ADDRESS", help="run shards on Ray: a local instance "
                    "without ADDRESS, else the cluster at ADDRESS (auto, or HOST:PORT); needs the [ray] extra")
     p.add_argument("--workers", type=int, help="Ray workers (default: as many as the cluster's CPUs or GPUs fit)")
     p.add_argument("--gpus-per-worker", type=float, default=0.0, help="GPUs per Ray worker (then CUDA)")
-    p.add_argument("--shard-frames", type=int, default=8, help="RS frames per shard (the unit of work and resume)")
+    p.add_argument("--shard-frames", type=int, default=8, help="RS frames per shard (the unit of work and resume; "
+                   "default 8)")
     p.set_defaults(run=run)
 
 
@@ -112,6 +123,10 @@ def _runner(args: argparse.Namespace, unroller):
 
 
 def run(args: argparse.Namespace) -> int:
+    pairs = session_list(args.sessions, args.calib)
+    for session, calib in pairs:  # a missing file is said before the model loads
+        require_file(session, "session file")
+        require_file(calib, "calibration file")
     from inference.batch import Job, correct_batch
     from inference.pipeline import RunSettings
     from inference.plan import TargetTimes, plan_correction
@@ -122,7 +137,6 @@ def run(args: argparse.Namespace) -> int:
     times = TargetTimes.parse(args.times_us, absolute=True) if args.times_us else TargetTimes.parse(args.times)
     settings = RunSettings(tile=args.tile or None, outputs=tuple(o.strip() for o in args.outputs.split(",")
                                                                 if o.strip()), video_fps=args.fps)
-    pairs = session_list(args.sessions, args.calib)
     on_ray = args.ray is not None and ray_available()
     # Loaded once, before any session is read (a broken model is refused first); Ray workers load their own.
     unroller = Unroller.load(args.model, device="cpu" if on_ray else args.device)

@@ -9,7 +9,7 @@ import json
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("devices", help="list connected cameras and sync boxes, and what each needs")
     p.add_argument("--cti", help="a GenTL producer to look through (else GENICAM_GENTL64_PATH)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(run=run)
 
 

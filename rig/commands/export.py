@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rig.commands import require_file
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("export", help="write a session as a ROS 2 bag (rosbag2 directory, MCAP storage)",
@@ -16,6 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    require_file(args.session, "session file")
     from rig.exporter import export_rosbag
 
     counts = export_rosbag(args.session, args.rosbag)

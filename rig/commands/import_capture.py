@@ -5,10 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rig.commands import require_file
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "import", help="build a session from other tools' recordings (ROS 2 bag, Prophesee RAW/DAT, image files)",
+        description="Build one session (.mcap) from recordings made with other tools: a ROS 2 bag (--bag), a "
+                    "Prophesee RAW or DAT event file (--events), and/or a folder of RS frames as image files "
+                    "(--images with --frame-times).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="TIMES.csv has a header row and the columns frame (file name in DIR; for a bag, the image's\n"
                "index on its topic, from 0), exposure_start_us (start of exposure of row 0, RS clock, integer\n"
@@ -23,8 +28,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--events-topic", help="the bag's event_camera_msgs/EventPacket topic, when it has several "
                                           "(with --bag or --events)")
     p.add_argument("--events", type=Path, help="Prophesee RAW (any EVT encoding), DAT, or ROS 2 bag")
-    p.add_argument("--frames", type=Path, help="directory of RS frames as image files")
-    p.add_argument("--frame-times", type=Path, help="CSV of frame timing (see below)")
+    p.add_argument("--images", dest="frames", type=Path, metavar="DIR", help="directory of RS frames as image files")
+    p.add_argument("--frames", dest="frames", type=Path, help=argparse.SUPPRESS)  # the old name of --images
+    p.add_argument("--frame-times", type=Path, metavar="TIMES.csv", help="CSV of frame timing (see below)")
     p.add_argument("--exposure-us", type=float, help="bag frames: exposure of each row")
     p.add_argument("--line-time-us", type=float, help="bag frames: delay between consecutive rows")
     p.add_argument("--frame-stamp", choices=["start", "middle", "end"], default="start",
@@ -32,17 +38,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bit-depth", type=int, help="bag frames: significant bits of 16-bit images (default 16)")
     p.add_argument("--config", type=Path, help="rig.toml: exposure_us, line_time_us of [lucid] or [genicam]")
     p.add_argument("--out", required=True, type=Path, help="session file to write (.mcap)")
-    p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd")
+    p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd",
+                   help="chunk compression (default zstd)")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    for path, what in ((args.bag, "bag"), (args.events, "event file"), (args.frames, "image folder"),
+                       (args.frame_times, "frame-times file"), (args.config, "rig config")):
+        if path is not None:  # said before the importer's heavy imports
+            require_file(path, what)
     from rig import progress
     from rig.commands.record import load_rig_config
     from rig.importer import frame_timing, import_session
 
     timing = None
-    # With --frames beside a bag, TIMES.csv times those files; otherwise the bag's images.
+    # With --images beside a bag, TIMES.csv times those files; otherwise the bag's images.
     bag_csv = args.frame_times if args.frames is None else None
     if args.bag is not None:
         if args.bit_depth is not None and not 8 < args.bit_depth <= 16:

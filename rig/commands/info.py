@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from drivers.session import messages
+from drivers.errors import RigError
 
 _EVENT_SUFFIXES = {".raw", ".dat"}
 
@@ -24,15 +24,22 @@ def run(args: argparse.Namespace) -> int:
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
     if path.suffix.lower() == ".mcap" or _is_mcap(path):
-        from rig.session_info import summarize_session
+        from drivers.errors import SessionInProgressError
+        from rig.session_info import summarize_in_progress, summarize_session
 
-        summary = summarize_session(path)
+        try:
+            summary = summarize_session(path)
+        except SessionInProgressError:
+            summary = summarize_in_progress(path)
+            print(json.dumps(summary, indent=2) if args.json else format_in_progress(summary))
+            return 0
         print(json.dumps(summary, indent=2) if args.json else format_session(summary))
         return 0
-    if path.suffix.lower() not in _EVENT_SUFFIXES:
-        from drivers.event_files import read_raw_header
+    from drivers.raw_header import is_event_file
 
-        read_raw_header(path)  # a RAW file by another name passes; anything else says why
+    if path.suffix.lower() not in _EVENT_SUFFIXES and not is_event_file(path):  # a RAW by another name passes
+        raise RigError(f"{path}: not a RAW, DAT or MCAP file (it has neither `% ` header lines nor MCAP's "
+                       "magic bytes); rig info reads Prophesee RAW/DAT event files and sessions (.mcap)")
     from drivers.event_summary import summarize_event_file
 
     summary = summarize_event_file(path)
@@ -41,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _is_mcap(path: Path) -> bool:
+    from drivers.session import messages
+
     with open(path, "rb") as f:
         return f.read(8) == messages.MCAP_MAGIC
 
@@ -62,6 +71,15 @@ def format_events(s: dict) -> str:
         lines.append(f"dropped     {s['dropped_outside_geometry']} events outside the geometry")
     if s["trailing_bytes"]:
         lines.append(f"truncated   {s['trailing_bytes']} trailing bytes ignored")
+    return "\n".join(lines)
+
+
+def format_in_progress(s: dict) -> str:
+    lines = [f"file        {s['file']}",
+             "recording   IN PROGRESS: no index until it ends; so far, in its "
+             f"{s['chunks']} complete chunks ({s['bytes'] / 1e6:.1f} MB written):",
+             f"duration    {s['duration_s']:.3f} s"]
+    lines += [f"  {topic:18s} {n} messages" for topic, n in s["topics"].items()]
     return "\n".join(lines)
 
 

@@ -59,9 +59,18 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def add_sim_options(p: argparse.ArgumentParser, *, sync_box: bool = False) -> None:
-    g = p.add_argument_group("simulated rig (defaults: the demo rig)")
-    g.add_argument("--config", type=Path, help="rig configuration (TOML), see below")
+def add_sim_options(p: argparse.ArgumentParser, *, sync_box: bool = False, listed: bool = True) -> None:
+    """The simulated rig's options; `listed=False` accepts them without listing them in --help (rig record,
+    where they apply only to the sim backend)."""
+    p.add_argument("--config", type=Path, help="rig configuration (TOML), see below")
+    if listed:
+        g = p.add_argument_group("simulated rig (defaults: the demo rig)")
+    else:
+        class _Unlisted:  # the same options, with their help hidden
+            @staticmethod
+            def add_argument(*names, **kwargs):
+                return p.add_argument(*names, **{**kwargs, "help": argparse.SUPPRESS})
+        g = _Unlisted()
     g.add_argument("--scene", help="scene name (default pan)")
     g.add_argument("--texture", help="background texture (default dead_leaves)")
     g.add_argument("--speed", type=float, help="image speed in px/s (default 400)")
@@ -136,20 +145,23 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     sim.set_defaults(run=run_simulate)
 
     rec = sub.add_parser("record", help="record an RS camera and an event camera into one session",
-                         epilog=f"backends: {known_specs()}\n\n{SCENE_HELP}\n{_live_help()}", formatter_class=fmt)
-    rec.add_argument("--rs", required=True, help="RS camera backend")
-    rec.add_argument("--ev", required=True, help="event camera backend")
+                         epilog=f"backends: {known_specs()}\n\n{_live_help()}\n\nWith the sim backend, every "
+                                "simulated-rig option of `rig simulate` (--scene, --seed, ...) and its\n--config "
+                                "tables apply here too: see `rig simulate --help`.", formatter_class=fmt)
+    rec.add_argument("--rs", required=True, help="RS camera backend (see below)")
+    rec.add_argument("--ev", required=True, help="event camera backend (see below)")
     rec.add_argument("--duration", type=float, required=True, help="seconds to record")
     rec.add_argument("--out", required=True, type=Path, help="session file to write (.mcap)")
     rec.add_argument("--sync-box", action="store_true",
                      help="pulse an MCP2221A sync box's GP0 into both trigger inputs at start and stop")
     _add_output_options(rec)
-    add_sim_options(rec)
+    add_sim_options(rec, listed=False)
     rec.set_defaults(run=run_record)
 
 
 def _add_output_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd", help="default zstd")
+    p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd",
+                   help="chunk compression (default zstd)")
     p.add_argument("--truth-per-frame", type=int, default=1,
                    help="simulated sessions: GS truth images stored per RS frame (default 1)")
 
