@@ -116,6 +116,5 @@ def session_to_rerun(session_path: str | os.PathLike, target: str | os.PathLike 
                 at(host_ns, "rs_time", t_ns)
                 rec.log("gs/image", rr.Image(image))
                 logged += 1
-    rec.flush()
-    rec.disconnect()
+    target.finish(rec)
     return logged

@@ -10,8 +10,10 @@ from __future__ import annotations
 import os
 import shutil
 import socket
+import subprocess
 import sys
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlsplit
 
@@ -20,16 +22,18 @@ from drivers.errors import RigError
 __all__ = ["DEFAULT_PORT", "ViewerTarget", "viewer_target"]
 
 DEFAULT_PORT = 9876  # rerun's own default
+_START_S = 20.0  # how long a viewer started here may take to listen
 _INSTEAD = "write a recording with --rrd FILE and open it with `rerun FILE` where there is a screen"
 
 
-@dataclass(frozen=True)
+@dataclass
 class ViewerTarget:
-    """One of: `rrd` (a file), `url` (a running viewer), or neither (spawn a viewer with `executable`)."""
+    """One of: `rrd` (a file), `url` (a running viewer), or neither (start a viewer here with `executable`)."""
 
     rrd: Path | None = None
     url: str | None = None
     executable: str | None = None
+    process: subprocess.Popen | None = field(default=None, repr=False)  # the viewer started here, if any
 
     def describe(self) -> str:
         return f"to {self.rrd}" if self.rrd else f"to the rerun viewer at {self.url}" if self.url else \
@@ -43,12 +47,22 @@ class ViewerTarget:
         if self.url is not None:
             rec.connect_grpc(self.url, default_blueprint=layout)
             return
-        # rerun spawns `rerun` from PATH: put the one found first (the venv's, when rig runs unactivated).
-        os.environ["PATH"] = os.pathsep.join([str(Path(self.executable).parent), os.environ.get("PATH", "")])
+        if not _listening("127.0.0.1", DEFAULT_PORT):  # a viewer already open here is reused, as rerun does
+            self.process = _start_viewer(self.executable)
+        rec.connect_grpc(default_blueprint=layout)  # rerun's own default URL: 127.0.0.1 at DEFAULT_PORT
+
+    def finish(self, rec) -> None:
+        """Send what is still queued and close; a viewer lost on the way is one line, not rerun's traceback."""
         try:
-            rec.spawn(port=DEFAULT_PORT, default_blueprint=layout)
-        except (RuntimeError, OSError) as error:
-            raise RigError(f"cannot start the rerun viewer ({_first_line(error)}); {_INSTEAD}") from None
+            rec.flush()
+        except RuntimeError as error:  # rerun's gRPC sink: "unable to connect for 8s"
+            if self.process is not None and self.process.poll() is not None:
+                raise RigError(f"the rerun viewer started here exited (exit {self.process.returncode}) before it "
+                               "showed anything: it could not open its window (a display it can use, and a "
+                               f"GPU or driver with what it needs?); {_INSTEAD}") from None
+            raise RigError(f"lost the rerun viewer ({_first_line(error)}); {_INSTEAD}") from None
+        finally:
+            rec.disconnect()
 
 
 def viewer_target(rrd: str | os.PathLike | None = None, connect: str | None = None) -> ViewerTarget:
@@ -65,6 +79,7 @@ def viewer_target(rrd: str | os.PathLike | None = None, connect: str | None = No
     if connect is not None:
         host, port, url = _parse_address(connect)
         _require_listening(host, port, connect)
+        _quiet_rerun()
         return ViewerTarget(url=url)
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise RigError("no display to open the rerun viewer on (DISPLAY and WAYLAND_DISPLAY are unset); "
@@ -73,7 +88,13 @@ def viewer_target(rrd: str | os.PathLike | None = None, connect: str | None = No
     if executable is None:
         raise RigError("no rerun viewer executable (`rerun`, installed with rerun-sdk) next to this Python or on "
                        f"PATH; reinstall rerun-sdk, or {_INSTEAD}")
+    _quiet_rerun()
     return ViewerTarget(executable=executable)
+
+
+def _quiet_rerun() -> None:
+    """The SDK's own log lines (read from RUST_LOG when rerun is imported) would bury our one-line errors."""
+    os.environ.setdefault("RUST_LOG", "off")
 
 
 def _viewer_executable() -> str | None:
@@ -98,14 +119,43 @@ def _grpc_url(host: str, port: int) -> str:
     return f"rerun+http://{host}:{port}/proxy"
 
 
-def _require_listening(host: str, port: int, address: str) -> None:
+def _listening(host: str, port: int) -> bool:
     try:
         with socket.create_connection((host, port), timeout=3.0):
-            return
+            return True
+    except OSError:
+        return False
+
+
+def _require_listening(host: str, port: int, address: str) -> None:
+    if not _listening(host, port):
+        raise RigError(f"cannot reach a rerun viewer at {address}; start one there with `rerun`, or {_INSTEAD}")
+
+
+def _start_viewer(executable: str) -> subprocess.Popen:
+    """Start the viewer as rerun's own spawn does, but quiet, and wait until it listens or exits.
+
+    Its log lines would bury our one-line error, and a viewer that cannot open a window exits at once.
+    """
+    command = [executable, "--port", str(DEFAULT_PORT), "--expect-data-soon"]
+    try:
+        process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL, start_new_session=True,  # outlives `rig view`
+                                   env={**os.environ, "RERUN_APP_ONLY": "true"})
     except OSError as error:
-        reason = error.strerror or type(error).__name__
-        raise RigError(f"cannot reach a rerun viewer at {address} ({reason}); start one there with `rerun`, "
-                       f"or {_INSTEAD}") from None
+        raise RigError(f"cannot start the rerun viewer {executable} ({error.strerror}); {_INSTEAD}") from None
+    deadline = time.monotonic() + _START_S
+    while not _listening("127.0.0.1", DEFAULT_PORT):
+        if process.poll() is not None:
+            display = os.environ.get("WAYLAND_DISPLAY") or os.environ.get("DISPLAY")
+            raise RigError(f"the rerun viewer exited at once (exit {process.returncode}): can it open a window on "
+                           f"display {display!r}? {_INSTEAD[0].upper()}{_INSTEAD[1:]}")
+        if time.monotonic() > deadline:
+            process.terminate()
+            raise RigError(f"the rerun viewer did not listen on port {DEFAULT_PORT} within {_START_S:.0f} s; "
+                           f"{_INSTEAD}")
+        time.sleep(0.1)
+    return process
 
 
 def _first_line(error: BaseException) -> str:
