@@ -46,8 +46,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
-        prog="rig", description="Hybrid rolling-shutter + event camera rig: calibrate, record, correct.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        prog="rig", description="Hybrid rolling-shutter + event camera rig: calibrate, record, correct.")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars (for scripts)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -64,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_parser(sub)
 
     demo = sub.add_parser("demo", help="the whole rig simulated, from recording to corrected video")
-    demo.add_argument("--out", default="demo", help="output directory")
+    demo.add_argument("--out", default="demo", help="output directory (default demo)")
     demo.add_argument("--model", help="a TorchScript EvUnroll export (default: the bundled model)")
     demo.add_argument("--times", type=int, default=4, help="GS frames per RS frame (default 4: the scene is colour)")
     demo.set_defaults(run=_cmd_demo)

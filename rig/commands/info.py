@@ -12,8 +12,7 @@ _EVENT_SUFFIXES = {".raw", ".dat"}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("info", help="describe an event file (.raw, .dat) or a session (.mcap)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = sub.add_parser("info", help="describe an event file (.raw, .dat) or a session (.mcap)")
     p.add_argument("file", help="Prophesee RAW (EVT 2.0/2.1/3.0), DAT, or session MCAP")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(run=run)
