@@ -18,7 +18,6 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-
 __all__ = [
     "DecodedPacket",
     "DeviceInfo",

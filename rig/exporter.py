@@ -44,7 +44,6 @@ def _qos(depth: int):
 
 def export_rosbag(session: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, int]:
     """Write `out_dir` (which must not exist) from `session`. Returns message counts per topic."""
-    from mcap.reader import make_reader
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -70,8 +69,8 @@ def export_rosbag(session: str | os.PathLike, out_dir: str | os.PathLike) -> dic
         connections: dict[int, object] = {}
         last: dict[int, int] = {}
         store = get_typestore(Stores.ROS2_HUMBLE)
-        with open(session, "rb") as f:
-            for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+        with SessionReader(session) as reader:  # every chunk checked as it is read: damage stops the export
+            for schema, channel, message in reader.raw_messages():
                 conn = connections.get(channel.id)
                 if conn is None:
                     text = schema.data.decode()

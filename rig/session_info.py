@@ -47,6 +47,7 @@ def summarize_session(path: str | os.PathLike) -> dict:
         for frame in session.frames():
             frame_size = [frame.width, frame.height, frame.pixel_format]
             break
+        checked = session.verify()  # the chunks of every other topic too, and each topic's total
         recording = meta.get("recording", {})
         recovered = recording.get("recovered") or {}  # written by `rig recover`: what it could not read
         finished = bool(set(recording) - {"recovered"})  # the recorder's (or importer's) own record
@@ -77,4 +78,5 @@ def summarize_session(path: str | os.PathLike) -> dict:
             "calibration": CALIBRATION_ATTACHMENT in session.attachment_names(),
             "truth": "truth" in meta or counts.get(messages.TRUTH_IMAGE_TOPIC, 0) > 0,
             "correction": meta.get("correction"),  # set in the output of `rig correct`
+            "chunks": checked,
         }

@@ -164,3 +164,23 @@ def test_a_viewer_that_exits_at_once_is_one_line(tmp_path):
     fake.chmod(0o755)
     with pytest.raises(RigError, match=r"the rerun viewer exited at once \(exit 3\).*--rrd FILE"):
         ViewerTarget(executable=str(fake)).attach(rr.RecordingStream("test"), None)
+
+
+def test_correct_help_lists_every_output_kind():
+    from inference.sinks import OUTPUT_KINDS
+    from rig.commands.correct import OUTPUTS
+
+    assert OUTPUTS == OUTPUT_KINDS  # --help names them without importing the sinks
+
+
+def test_report_numbers_keep_their_precision_and_units():
+    from rig.report import _clock_text, _fmt
+
+    assert _fmt("scale", 0.999980038415896) == "0.999980038 (-19.962 ppm)"  # not "1"
+    assert _fmt("line_time_us", 40.00135275759222) == "40.0014 us"  # not "40"
+    assert _fmt("rms_px", 0.44582) == "0.446 px" and _fmt("pairs", 130) == "130" and _fmt("mirrored", True) == "True"
+    text = _clock_text({"source": "session triggers", "scale": 0.999974000503997, "offset_us": -15499569.878,
+                        "pairs": 5, "calibration_off_by_us": -0.784})
+    assert text == ("from session triggers: scale 0.999974001 (-25.999 ppm); offset -15499569.8780 us; pairs 5; "
+                    "calibration off by -0.7840 us")
+    assert "{" not in _clock_text({"scale": 1.0, "offset_us": 2.0})  # never raw JSON

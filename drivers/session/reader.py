@@ -1,9 +1,10 @@
 """Read a session back: its summary, metadata, frames, event packets and (simulated) ground truth.
 
 A file without a summary (a recording cut short) is refused with a message that names
-`rig recover`; anything that is not an MCAP session says so in one line. Damage is never read
-as data: the summary must match its CRC when the file is opened and each chunk its CRC when read,
-and a failure names the damaged byte range (found by reading the file as `rig recover` does).
+`rig recover`, and one still being recorded says so; anything that is not an MCAP session says so in
+one line. Damage is never read as data: the summary must match its CRC when the file is opened, and
+each chunk is checked against it as it is read (`chunks.py`: the record the index names, its CRC, its
+message counts, each topic's total); a failure names the damaged byte range and `rig recover`.
 """
 
 from __future__ import annotations
@@ -17,11 +18,13 @@ from typing import NamedTuple
 
 import numpy as np
 from mcap.reader import SeekingReader
+from mcap.records import Channel, Message, Schema
 from mcap_ros2.decoder import DecoderFactory
 
 from drivers.errors import SessionError, SessionInProgressError
 from drivers.interface import EventPacket, RSFrame
 from drivers.session import messages
+from drivers.session.chunks import ChunkDamage, ChunkWalker
 from drivers.session.in_progress import is_being_written
 from drivers.session.recover import survey_session
 
@@ -77,6 +80,10 @@ class SessionReader:
             raise SessionError(f"{self.path}: session has no summary (recording cut short?); "
                                f"`rig recover {self.path} --out fixed.mcap` salvages it")
         self._metadata: dict[str, dict] | None = None
+        self._chunks = ChunkWalker(self._file, self.summary)
+        self._factory = DecoderFactory()
+        self._decoders: dict[int, object] = {}
+        self.unchecked_file = False  # no chunk indexes: read linearly, nothing to check against
 
     def close(self) -> None:
         self._file.close()
@@ -134,15 +141,68 @@ class SessionReader:
         return [a.name for a in self.summary.attachment_indexes]
 
     # --- data ---------------------------------------------------------------------------------
-    def _decoded(self, topics: list[str]) -> Iterator:
+    def raw_messages(self, topics: list[str] | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        """(schema, channel, message) of `topics` (default all) in file order, every chunk checked (chunks.py).
+
+        File order is arrival order. Log-time order could swap two event packets whose host times jitter,
+        and EVT 3.0 must be decoded in the order the sensor sent it.
+        """
+        channels = self.summary.channels
+        wanted = {cid for cid, ch in channels.items() if topics is None or ch.topic in topics}
         try:
-            # File order is arrival order. Log-time order could swap two event packets whose host
-            # times jitter, and EVT 3.0 must be decoded in the order the sensor sent it.
-            for _, channel, message, decoded in self._reader.iter_decoded_messages(topics=topics,
-                                                                                  log_time_order=False):
-                yield channel.topic, message, decoded
+            if not self.summary.chunk_indexes:  # no chunks to check: the library reads such a file linearly
+                self.unchecked_file = True
+                for schema, channel, message in self._reader.iter_messages(topics=topics, log_time_order=False):
+                    yield schema, channel, message
+                return
+            for message in self._chunks.messages(wanted):
+                channel = channels[message.channel_id]
+                yield self.summary.schemas.get(channel.schema_id), channel, message
+        except ChunkDamage as damage:
+            raise self._damaged(damage) from None
+        except SessionError:
+            raise
         except Exception as error:  # noqa: BLE001 - see _corrupt
             raise _corrupt(self.path, "data", error) from None
+
+    def verify(self) -> dict[str, int]:
+        """Check every chunk not read yet, and every topic's total against the summary; what was checked.
+
+        Returns {"chunks": all, "unchecked": those without a CRC (damage inside them cannot be detected)}.
+        Raises SessionError naming the first damaged range.
+        """
+        if self.summary.chunk_indexes:
+            try:
+                self._chunks.verify_remaining()
+            except ChunkDamage as damage:
+                raise self._damaged(damage) from None
+        chunks = len(self.summary.chunk_indexes)
+        return {"chunks": chunks, "unchecked": len(self._chunks.unchecked) if chunks else 0,
+                "unindexed": self.unchecked_file}
+
+    def _damaged(self, damage: ChunkDamage) -> SessionError:
+        where = f"bytes {damage.start}..{damage.end}"
+        stats = self.summary.statistics
+        if damage.time_ns and stats is not None and stats.message_count:
+            t0, t1 = ((t - stats.message_start_time) / 1e9 for t in damage.time_ns)
+            where += f" ({t0:.3f}..{t1:.3f} s into the session)"
+        return SessionError(f"{self.path}: session data is damaged at {where}: {damage.reason}; "
+                            f"`rig recover {self.path} --out fixed.mcap` keeps every intact chunk")
+
+    def _decoded(self, topics: list[str]) -> Iterator:
+        for schema, channel, message in self.raw_messages(topics):
+            decode = self._decoders.get(channel.id)
+            if decode is None:
+                decode = self._decoders[channel.id] = self._factory.decoder_for(channel.message_encoding, schema)
+                if decode is None:
+                    raise SessionError(f"{self.path}: {channel.topic} is not CDR with a ros2msg schema "
+                                       f"({channel.message_encoding!r}): not a session topic")
+            try:
+                decoded = decode(message.data)
+            except Exception as error:  # noqa: BLE001 - a CRC-less chunk can hold altered bytes
+                raise SessionError(f"{self.path}: a {channel.topic} message at log time {message.log_time} does "
+                                   f"not decode ({type(error).__name__}); `rig recover` cannot mend it") from None
+            yield channel.topic, message, decoded
 
     def frames(self) -> Iterator[RSFrame]:
         """RS frames in recording order."""

@@ -73,6 +73,18 @@ def format_events(s: dict) -> str:
     return "\n".join(lines)
 
 
+def _chunks_line(c: dict | None) -> str:
+    """Whether every chunk could be checked: a chunk without a CRC may hold altered bytes unseen."""
+    if not c:
+        return "chunks      not checked"
+    if c.get("unindexed"):
+        return "chunks      NOT CHECKABLE: the file has no chunk index to check what was read against"
+    if c["unchecked"]:
+        return (f"chunks      {c['chunks']} read; {c['unchecked']} carry no CRC (NOT CHECKABLE: damage inside them "
+                "cannot be detected)")
+    return f"chunks      {c['chunks']}, every one matches its CRC and its index"
+
+
 def format_in_progress(s: dict) -> str:
     lines = [f"file        {s['file']}",
              "recording   IN PROGRESS: no index until it ends; so far, in its "
@@ -108,6 +120,7 @@ def format_session(s: dict) -> str:
             lines.append(f"gap         {name}: {gap['seconds']:.1f} s")
     for role, dev in s["devices"].items():
         lines.append(f"device      {role}: {dev.get('model')} {dev.get('serial')} ({dev.get('backend')})")
+    lines.append(_chunks_line(s.get("chunks")))
     lines.append(f"calibration {'present' if s['calibration'] else 'none'}")
     lines.append(f"truth       {'present (simulated session)' if s['truth'] else 'none'}")
     return "\n".join(lines)

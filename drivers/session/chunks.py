@@ -1,0 +1,201 @@
+"""A session's chunks, each checked against what the file says it holds before a message of it is used.
+
+The mcap library's seeking reader jumps past a chunk's opcode and length and parses the rest, so 64 KiB of
+zeros over a chunk reads as a valid empty chunk (its CRC of 0 means "not checked"), and nothing compares
+what was read with the summary. A damaged session then gives wrong answers with exit 0. Here every chunk
+a reader touches is checked, in this order:
+
+1. the record at the offset the summary's chunk index names is a chunk of the length it names;
+2. it decompresses, and matches its CRC (a CRC of 0: the writer left it out, and the chunk is counted as
+   unchecked, since damage inside it cannot be detected);
+3. its records fill it exactly, and it holds as many messages per channel as its message indexes list;
+4. once every chunk holding a channel has been read, the channel's total matches the summary's statistics.
+
+The summary itself is CRC-checked when the session opens (`SessionReader`). A failure raises `ChunkDamage`
+with the byte range; the reader turns it into one line naming the range and `rig recover`.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Iterator
+from typing import BinaryIO
+
+import lz4.frame
+import zstandard
+from mcap.records import ChunkIndex, Message
+from mcap.summary import Summary
+
+__all__ = ["ChunkDamage", "ChunkWalker"]
+
+_CHUNK, _MESSAGE, _MESSAGE_INDEX = 0x06, 0x05, 0x07
+_RECORD_HEAD = struct.Struct("<BQ")
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start time, end time, uncompressed size, CRC, compression name length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_INDEX_HEAD = struct.Struct("<HI")  # channel id, length of its (log time, offset) entries
+_MAX_CHUNK_BYTES = 1 << 32  # a decompressed chunk larger than this is damage, not data
+
+
+class ChunkDamage(Exception):
+    """One chunk (bytes `start`..`end`) is not what the summary says is there."""
+
+    def __init__(self, start: int, end: int, reason: str, time_ns: tuple[int, int] | None = None) -> None:
+        super().__init__(reason)
+        self.start, self.end, self.reason, self.time_ns = start, end, reason, time_ns
+
+
+class ChunkWalker:
+    """Reads the chunks of an open MCAP file whose summary is `summary`, checking each (see the module doc).
+
+    `verified` holds the offsets of the chunks checked so far and `unchecked` those of them without a CRC,
+    so that a reader can check the rest once (`verify_remaining`) and say how many could not be checked.
+    """
+
+    def __init__(self, file: BinaryIO, summary: Summary) -> None:
+        self._file = file
+        self.summary = summary
+        self.chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)  # file order
+        self.verified: set[int] = set()
+        self.unchecked: set[int] = set()
+        self._counted: dict[int, int] = {}  # messages per channel in the verified chunks
+
+    def messages(self, channel_ids: set[int]) -> Iterator[Message]:
+        """The messages of `channel_ids` in file order, from checked chunks only."""
+        holding = [c for c in self.chunks if not c.message_index_offsets or channel_ids & set(c.message_index_offsets)]
+        for chunk in holding:
+            yield from self._read(chunk, channel_ids)
+        self._check_totals(channel_ids)
+
+    def verify_remaining(self) -> None:
+        """Check every chunk not read yet (those of topics nobody decoded), then every channel's total."""
+        for chunk in self.chunks:
+            if chunk.chunk_start_offset not in self.verified:
+                self._read(chunk, set())
+        self._check_totals(set(self.summary.channels))
+
+    # --- one chunk ------------------------------------------------------------------------------
+    def _read(self, index: ChunkIndex, wanted: set[int]) -> list[Message]:
+        """The messages of channels `wanted` in the chunk `index` names, once the whole chunk checks out."""
+        start = index.chunk_start_offset
+        end = start + index.chunk_length
+        times = (index.message_start_time, index.message_end_time)
+
+        def damage(reason: str) -> ChunkDamage:
+            return ChunkDamage(start, end, reason, times)
+
+        self._file.seek(start)
+        raw = self._file.read(index.chunk_length)
+        if len(raw) < index.chunk_length:
+            raise damage("the file ends inside it")
+        opcode, length = _RECORD_HEAD.unpack_from(raw)
+        if opcode != _CHUNK or _RECORD_HEAD.size + length != index.chunk_length:
+            raise damage(f"no chunk where the index puts one (record {opcode:#04x} of {length} bytes)")
+        data, crc = _chunk_data(memoryview(raw)[_RECORD_HEAD.size:], damage)
+        if crc == 0:
+            self.unchecked.add(start)
+        elif zlib.crc32(data) != crc:
+            raise damage("its CRC does not match")
+        records, counts = _messages(memoryview(data), wanted, damage)
+        listed = self._listed_counts(index, damage)
+        if listed is not None and listed != counts:
+            raise damage(f"it holds {_describe(counts, self.summary)} messages, its index lists "
+                         f"{_describe(listed, self.summary)}")
+        if start not in self.verified:
+            self.verified.add(start)
+            for channel, n in counts.items():
+                self._counted[channel] = self._counted.get(channel, 0) + n
+        return records
+
+    def _listed_counts(self, index: ChunkIndex, damage) -> dict[int, int] | None:
+        """Messages per channel that the chunk's message indexes list (None: the writer wrote none)."""
+        if not index.message_index_offsets:
+            return None
+        first = min(index.message_index_offsets.values())
+        self._file.seek(first)
+        block = self._file.read(index.message_index_length)
+        counts: dict[int, int] = {}
+        for channel, offset in index.message_index_offsets.items():
+            at = offset - first
+            if at < 0 or at + _RECORD_HEAD.size + _INDEX_HEAD.size > len(block):
+                raise damage(f"its message index for channel {channel} lies outside the index block")
+            opcode, length = _RECORD_HEAD.unpack_from(block, at)
+            channel_id, entries = _INDEX_HEAD.unpack_from(block, at + _RECORD_HEAD.size)
+            if opcode != _MESSAGE_INDEX or channel_id != channel or entries % 16 or \
+                    length != _INDEX_HEAD.size + entries:
+                raise damage(f"its message index for channel {channel} is unreadable")
+            if entries:
+                counts[channel] = entries // 16
+        return counts
+
+    def _check_totals(self, channel_ids: set[int]) -> None:
+        """Once every chunk is verified, each channel's count must match the summary's statistics."""
+        stats = self.summary.statistics
+        if stats is None or len(self.verified) < len(self.chunks):
+            return
+        for channel in channel_ids:
+            listed, read = stats.channel_message_counts.get(channel, 0), self._counted.get(channel, 0)
+            if listed != read:
+                topic = self.summary.channels[channel].topic if channel in self.summary.channels else channel
+                first, last = self.chunks[0], self.chunks[-1]
+                raise ChunkDamage(first.chunk_start_offset, last.chunk_start_offset + last.chunk_length,
+                                  f"its chunks hold {read} {topic} messages, its statistics list {listed}")
+
+
+def _chunk_data(body: memoryview, damage) -> tuple[bytes, int]:
+    """The chunk's decompressed records and its CRC. The size field is only a hint: zstd and lz4 frames
+    carry their own lengths, and the CRC (when there is one) is what says the bytes are right."""
+    try:
+        _, _, size, crc, name_length = _CHUNK_HEAD.unpack_from(body)
+        at = _CHUNK_HEAD.size
+        compression = bytes(body[at:at + name_length]).decode()
+        at += name_length
+        (data_length,) = struct.unpack_from("<Q", body, at)
+        at += 8
+    except (struct.error, UnicodeDecodeError):
+        raise damage("its header is unreadable") from None
+    if at + data_length != len(body):
+        raise damage("its data does not fill the record")
+    compressed = body[at:]
+    try:
+        if compression == "zstd":
+            data = zstandard.ZstdDecompressor().decompressobj().decompress(compressed)
+        elif compression == "lz4":
+            data = lz4.frame.decompress(compressed)
+        elif compression == "":
+            data = bytes(compressed)
+        else:
+            raise damage(f"unknown compression {compression!r}")
+    except (zstandard.ZstdError, RuntimeError, ValueError):
+        raise damage(f"it does not decompress ({compression})") from None
+    if len(data) > _MAX_CHUNK_BYTES or (crc == 0 and len(data) != size):
+        raise damage(f"it decompresses to {len(data)} bytes, its header says {size}")
+    return data, crc
+
+
+def _messages(data: memoryview, wanted: set[int], damage) -> tuple[list[Message], dict[int, int]]:
+    """The chunk's messages of channels `wanted`, and its message count per channel; every record must lie
+    inside the chunk and a message's fields inside its record."""
+    out, counts, at, n = [], {}, 0, len(data)
+    while at < n:
+        if at + _RECORD_HEAD.size > n:
+            raise damage("its last record is cut")
+        opcode, length = _RECORD_HEAD.unpack_from(data, at)
+        body = at + _RECORD_HEAD.size
+        at = body + length
+        if at > n:
+            raise damage(f"a record runs past its end ({opcode:#04x} of {length} bytes)")
+        if opcode == _MESSAGE:
+            if length < _MESSAGE_HEAD.size:
+                raise damage("a message record is too short")
+            channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, body)
+            counts[channel] = counts.get(channel, 0) + 1
+            if channel in wanted:
+                out.append(Message(channel_id=channel, sequence=sequence, log_time=log_time,
+                                   publish_time=publish_time, data=bytes(data[body + _MESSAGE_HEAD.size:at])))
+    return out, counts
+
+
+def _describe(counts: dict[int, int], summary: Summary) -> str:
+    names = {cid: ch.topic for cid, ch in summary.channels.items()}
+    return ", ".join(f"{names.get(cid, cid)} {n}" for cid, n in sorted(counts.items())) or "no"
