@@ -3,8 +3,8 @@
     python benchmarks/fuzz_long.py [--scale 50]
 
 Runs the hypothesis properties of `tests/` (event codecs on random and mutated real files,
-chunked decoding, write/read round trips, session MCAP mutations and their recovery, damaged
-ranges and prefixes of sessions and of a ROS 2 bag, calibration JSON, rig.toml)
+chunked decoding, write/read round trips, session MCAP mutations (read whole or refused, never
+short) and their recovery, damaged ranges and prefixes of sessions and of a ROS 2 bag, calibration JSON, rig.toml)
 with RIG_FUZZ_SCALE times the suite's budget, and prints how many examples ran and whether any
 property failed. A failure prints hypothesis's minimal example: fix it, then add it to the suite
 as a regression test (`@example(...)` or a plain test).
@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-FILES = ["tests/test_bad_input.py", "tests/test_fuzz_files.py", "tests/test_recover.py", "tests/test_roundtrip.py",
-         "tests/test_streaming.py"]
+FILES = ["tests/test_bad_input.py", "tests/test_fuzz_files.py", "tests/test_no_silent_loss.py", "tests/test_recover.py",
+         "tests/test_roundtrip.py", "tests/test_streaming.py"]
 
 
 def main() -> None:

@@ -49,6 +49,8 @@ class SessionData:
     packet_end_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     # Sync-box pulses, their trigger edges matched (their edges are not in `triggers`).
     markers: list[Marker] = field(default_factory=list)
+    # What the session is known to have lost (it was salvaged by `rig recover`); None when complete.
+    losses: str | None = None
 
     @property
     def rs_size(self) -> tuple[int, int]:
@@ -72,6 +74,7 @@ def load_session_data(path: str | os.PathLike, *, progress=None) -> SessionData:
             if progress is not None and (k % 20 == 0 or k == total):
                 progress(k, total)
         records = session.sync_marker_records()
+        losses = session.losses()
     if not frames:
         raise CalibrationError(f"{path}: the session has no RS frames")
     if not decoded:
@@ -85,7 +88,7 @@ def load_session_data(path: str | os.PathLike, *, progress=None) -> SessionData:
     # The sync box pulses the same Trigger In as ExposureActive would: its edges are not frames.
     markers, triggers = match_markers(records, triggers, packet_host_us, packet_end_us)
     return SessionData(Path(path), frames, cd[np.argsort(cd["t"], kind="stable")], triggers, size,
-                       packet_host_us=packet_host_us, packet_end_us=packet_end_us, markers=markers)
+                       packet_host_us=packet_host_us, packet_end_us=packet_end_us, markers=markers, losses=losses)
 
 
 def calibrate_sync(data: SessionData, *, channel: int | None = None,
@@ -312,6 +315,10 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
         sync = dataclasses.replace(sync, markers=marker_report(sync, data.markers, data.frames))
     result.sync, result.line = sync, line
     result.sources["sync"] = _sync_source(sync)
+    if data.losses:  # in the file's sources and on screen: every part rests on what survived
+        result.sources["session"] = f"INCOMPLETE: {data.losses}"
+        result.warnings.append(f"{data.path.name} is incomplete ({data.losses}): this calibration rests on "
+                               "what survived")
     step(4, 4)
     return result
 

@@ -133,6 +133,8 @@ class SessionOutput:
                   "gs_frames_per_s": round(gs_frames / seconds, 3),
                   "line_time_us": plan.line_time_us, "clock": plan.clock,
                   "outputs": {k: str(v) for k, v in written.items()}, "per_frame": records}
+        if plan.session_losses:
+            report["session_losses"] = plan.session_losses
         scored = [r for r in records if "psnr_rs" in r]
         for key in SCORE_KEYS if scored else ():
             report[key] = round(float(np.mean([r[key] for r in scored])), 4)

@@ -99,6 +99,7 @@ class CorrectionPlan:
     line_time_us: float
     calibration_source: str = "calibration"
     clock: dict = field(default_factory=dict)  # where the clock came from, for the report
+    session_losses: str | None = None  # what the session lost (salvaged by `rig recover`), for the report
 
     @property
     def name(self) -> str:
@@ -132,14 +133,19 @@ def plan_correction(session: str | os.PathLike, calibration: Calibration | str |
         total, camera_line_time_us = _check_session(reader, calibration, source)
         selected = _selected_frames(session, total, frames)  # before the clock: that reads the session
         calibration, clock = session_clock(reader, calibration)
+        losses = reader.losses()
     _warn_about_clock(session, clock)
+    if losses:
+        warnings.warn(f"{session} is incomplete ({losses}): frames that lost events are corrected from what "
+                      "survived", stacklevel=2)
     line_time_us = calibration.line_time_us or camera_line_time_us
     if calibration.line_time_us is None:
         warnings.warn(f"{source}: no measured line time; using the camera's {line_time_us:.3f} us "
                       "(run `rig calibrate line-time`)", stacklevel=2)
     # A fresh copy: the calibration caches its pixel maps on first use, which a shipped shard need not carry.
     return CorrectionPlan(session=session, calibration=dataclasses.replace(calibration), frames=selected,
-                          times=times, line_time_us=line_time_us, calibration_source=source, clock=clock)
+                          times=times, line_time_us=line_time_us, calibration_source=source, clock=clock,
+                          session_losses=losses)
 
 
 def _selected_frames(session: Path, total: int, frames: slice) -> range:

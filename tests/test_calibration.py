@@ -497,3 +497,26 @@ def test_slow_blinks_on_a_quiet_sensor_are_all_found(blink_hz, noise_per_s):
     times, polarity = bursts["board"]
     assert len(times) == len(blinks) and np.all(np.abs(times - blinks - 8000) < 1000)
     assert list(polarity) == [k % 2 for k in range(len(blinks))] and len(bursts["led"][0]) == 0
+
+
+def test_a_calibration_from_a_salvaged_session_says_it_is_incomplete(calibration_session, tmp_path, capsys):
+    """No silent loss: calibrating what `rig recover` kept of a damaged session works, and says what was lost,
+    on screen and in the calibration file's sources."""
+    from mcap.reader import make_reader
+
+    path, _ = calibration_session
+    damaged, fixed, out = tmp_path / "damaged.mcap", tmp_path / "fixed.mcap", tmp_path / "calib.json"
+    data = bytearray(path.read_bytes())
+    with open(path, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    middle = chunks[len(chunks) // 2]
+    data[middle.chunk_start_offset:middle.chunk_start_offset + 4096] = bytes(4096)
+    damaged.write_bytes(bytes(data))
+    assert main(["calibrate", "all", str(damaged), "--out", str(out)]) == 1  # stops, naming rig recover
+    assert "rig recover" in capsys.readouterr().err and not out.exists()
+    assert main(["recover", str(damaged), "--out", str(fixed)]) == 0
+    capsys.readouterr()
+    assert main(["calibrate", "all", str(fixed), "--out", str(out), "--no-plots"]) == 0
+    printed = capsys.readouterr().out
+    assert f"warning: {fixed.name} is incomplete (recovered from {damaged}, 1 damaged ranges: lost /events" in printed
+    assert json.loads(out.read_text())["sources"]["session"].startswith("INCOMPLETE: recovered from")

@@ -150,3 +150,24 @@ def test_info_exits_0_only_with_what_the_intact_file_holds(session_file, intact_
             assert info[key] == intact_info[key], key
     else:
         assert err.startswith(f"rig: error: {path}: ") and err.count("\n") == 1, err
+
+
+def test_correcting_a_salvaged_session_states_the_loss(session_file, tmp_path, tiny_model_path, capsys):
+    from calib.calibration import save
+    from drivers.sim import SimRig
+    from inference.dataset import true_calibration
+
+    damaged, fixed, calib = tmp_path / "damaged.mcap", tmp_path / "fixed.mcap", tmp_path / "calib.json"
+    data = bytearray(session_file.read_bytes())
+    chunk = _second_chunk(session_file)
+    data[chunk.chunk_start_offset:chunk.chunk_start_offset + 512] = bytes(512)
+    damaged.write_bytes(bytes(data))
+    save(true_calibration(SimRig(CONFIG)), calib)
+    args = ["--calib", str(calib), "--times", "1", "--outputs", "png", "--model", str(tiny_model_path)]
+    assert main(["correct", str(damaged), "--out", str(tmp_path / "a"), *args]) == 1
+    assert "rig recover" in capsys.readouterr().err
+    assert main(["recover", str(damaged), "--out", str(fixed)]) == 0
+    assert main(["correct", str(fixed), "--out", str(tmp_path / "b"), *args]) == 0
+    assert f"{fixed} is incomplete (recovered from {damaged}" in capsys.readouterr().err
+    report = json.loads((tmp_path / "b" / "report.json").read_text())
+    assert report["session_losses"].startswith(f"recovered from {damaged}, 1 damaged ranges: lost ")

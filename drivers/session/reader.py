@@ -128,6 +128,19 @@ class SessionReader:
             self._metadata = out
         return self._metadata
 
+    def losses(self) -> str | None:
+        """What `rig recover` recorded as lost from this session (its `recording.recovered`), in words; None
+        if nothing was. Calibration and correction say so: they saw only what survived."""
+        recording = self.metadata().get("recording")
+        recovered = recording.get("recovered") if isinstance(recording, dict) else None
+        if not isinstance(recovered, dict) or recovered.get("complete", True):
+            return None
+        lost = recovered.get("lost")
+        what = ", ".join(f"{topic} {n}" for topic, n in sorted(lost.items())) if isinstance(lost, dict) and lost \
+            else "an unknown number of messages"
+        ranges = len(recovered.get("damage") or [])
+        return f"recovered from {recovered.get('source')}, {ranges} damaged ranges: lost {what}"
+
     def attachment(self, name: str) -> bytes | None:
         try:
             for record in self._reader.iter_attachments():

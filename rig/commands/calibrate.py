@@ -93,12 +93,13 @@ def run_step(args: argparse.Namespace) -> int:
     kept = cal.RigCalibration(sync=sync if "sync" in parts else None,
                               line=line if "line_time" in parts else None,
                               homography=homography if "homography" in parts else None,
-                              sources={k: v for k, v in result.sources.items() if k in parts})
+                              sources={k: v for k, v in result.sources.items() if k in parts or k == "session"})
     if not args.no_plots:
         from calib import plots
 
         plots.plot_calibration(kept, data.rs_size, args.out)
     kept.save(args.out, data)
-    print(f"wrote {args.out}; " + "; ".join(f"{part.replace('_', ' ')} from {source}"
+    print(f"wrote {args.out}; " + "; ".join(f"session {source}" if part == "session" else
+                                          f"{part.replace('_', ' ')} from {source}"
                                           for part, source in kept.sources.items()))
     return 0
