@@ -12,7 +12,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-__all__ = ["EVT2_STATE_SIZE", "decode_evt2_words", "decode_evt21_words", "encode_evt2_words"]
+__all__ = ["EVT2_STATE_SIZE", "count_evt2_events", "count_evt21_events", "decode_evt2_words", "decode_evt21_words",
+           "encode_evt2_words"]
 
 CD_OFF, CD_ON, TIME_HIGH, EXT_TRIGGER = 0x0, 0x1, 0x8, 0xA
 _HIGH_MASK = (1 << 28) - 1
@@ -25,6 +26,35 @@ EVT2_STATE_SIZE = 3
 
 def new_state() -> np.ndarray:
     return np.zeros(EVT2_STATE_SIZE, np.int64)
+
+
+@nb.njit(cache=True, nogil=True)
+def count_evt2_events(words):
+    """CD events in a run of EVT 2.0 words (CD_OFF and CD_ON words), without decoding.
+
+    For progress displays and recording statistics: it ignores geometry and the start-at-TIME_HIGH rule.
+    """
+    n = 0
+    for i in range(words.shape[0]):
+        kind = np.int64(words[i]) >> 28
+        if kind == CD_OFF or kind == CD_ON:
+            n += 1
+    return n
+
+
+@nb.njit(cache=True, nogil=True)
+def count_evt21_events(halves, legacy):
+    """CD events in a run of EVT 2.1 words given as 32-bit halves: the set bits of each CD word's mask."""
+    n = 0
+    for i in range(halves.shape[0] // 2):
+        hi = np.int64(halves[2 * i]) if legacy else np.int64(halves[2 * i + 1])
+        lo = np.int64(halves[2 * i + 1]) if legacy else np.int64(halves[2 * i])
+        kind = hi >> 28
+        if kind == CD_OFF or kind == CD_ON:
+            while lo != 0:
+                lo &= lo - 1
+                n += 1
+    return n
 
 
 @nb.njit(cache=True, nogil=True)

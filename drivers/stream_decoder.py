@@ -14,12 +14,29 @@ from drivers import evt2, evt3
 from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE, empty_events, empty_triggers
 from drivers.raw_header import ENCODINGS
 
-__all__ = ["StreamDecoder"]
+__all__ = ["StreamDecoder", "count_events"]
 
 _WORD = {"EVT3": np.dtype("<u2"), "EVT2": np.dtype("<u4"), "EVT21": np.dtype("<u4")}
 _WORD_BYTES = {"EVT3": 2, "EVT2": 4, "EVT21": 8}
 # First guess at events per word; kernels stop short of a full buffer and we continue.
 _EXPECTED_EVENTS_PER_WORD = {"EVT3": 1, "EVT2": 1, "EVT21": 4}
+
+
+def count_events(data: bytes | memoryview, encoding: str, endianness: str = "little") -> int:
+    """CD events in a run of whole words of `encoding` ("EVT3", "EVT2", "EVT21"), counted without decoding.
+
+    For statistics and progress (the recorder counts every packet with it): a trailing partial word is
+    ignored, and so are geometry and the start-at-time-high rule, so it can exceed the decoded count slightly.
+    """
+    if encoding not in ENCODINGS:
+        raise ValueError(f"count_events: unknown encoding {encoding!r} (known: {', '.join(ENCODINGS)})")
+    whole = len(data) // _WORD_BYTES[encoding] * _WORD_BYTES[encoding]
+    words = np.frombuffer(data, _WORD[encoding], count=whole // _WORD[encoding].itemsize)
+    if encoding == "EVT3":
+        return int(evt3.count_evt3_events(words))
+    if encoding == "EVT2":
+        return int(evt2.count_evt2_events(words))
+    return int(evt2.count_evt21_events(words, endianness == "legacy"))
 
 
 class StreamDecoder:

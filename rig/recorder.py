@@ -22,9 +22,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from drivers.evt3 import count_evt3_events
 from drivers.interface import EventPacket, EventSource, FrameSource, RSFrame
 from drivers.session.writer import COMPRESSIONS, SessionWriter
+from drivers.stream_decoder import count_events
 
 __all__ = ["RecordingResult", "RecordingStatus", "StreamStats", "record"]
 
@@ -382,7 +382,7 @@ def _write(writer: SessionWriter, stream: _Stream, item: object) -> int:
     elif isinstance(item, EventPacket):
         writer.write_packet(item)
         stream.stats.bytes += len(item.data)
-        stream.stats.events += int(count_evt3_events(np.frombuffer(item.data[: len(item.data) // 2 * 2], "<u2")))
+        stream.stats.events += count_events(item.data, item.encoding.upper())  # EVT 2.x cameras too
         stream.stats.last_host_ns = item.host_time_ns
     else:
         image, rs_time_ns, log_time_ns = item

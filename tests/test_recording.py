@@ -319,3 +319,56 @@ def test_unpaced_sources_are_written_in_host_time_order(tmp_path):
     times = [t for _, t in in_file_order]
     assert times == sorted(times)
     assert {topic for topic, _ in in_file_order} == {messages.IMAGE_TOPIC, messages.EVENTS_TOPIC}
+
+
+class _RawEventCamera(Backend):
+    """An event camera streaming a real RAW recording's words in packets, as a Gen3/Gen4.1 sensor streams EVT 2.x."""
+
+    def __init__(self, path, packet_bytes: int = 4096) -> None:
+        from drivers.event_files import read_raw_header
+
+        self.header = read_raw_header(path)
+        self.payload = path.read_bytes()[self.header.data_offset:]
+        self.info = DeviceInfo(model="fake", serial="2", width=self.header.width, height=self.header.height,
+                               backend="prophesee", encoding=self.header.encoding.lower())
+        self.packet_bytes = packet_bytes
+
+    def packets(self):
+        for seq, at in enumerate(range(0, len(self.payload), self.packet_bytes)):
+            yield EventPacket(data=self.payload[at:at + self.packet_bytes], seq=seq, width=self.info.width,
+                              height=self.info.height, host_time_ns=1_000_000 * (seq + 1),
+                              encoding=self.header.encoding)
+
+
+@pytest.mark.parametrize("name", ["expelliarmus__evt2_sample.raw", "expelliarmus__evt3_sample.raw"])
+def test_the_recorder_counts_events_of_every_encoding(prophesee_dir, tmp_path, rig_data, name):
+    """Recording statistics (the progress bar, the session's `recording` record) count what was decoded."""
+    from drivers.interface import decode_packets
+    from rig.session_info import summarize_session
+
+    camera = _RawEventCamera(prophesee_dir / name)
+    frames = _LiveFrames(rig_data[0][0], n=3, period_s=0.0)
+    frames.info = dataclasses.replace(frames.info, live=False)
+    writer = SessionWriter(tmp_path / "s.mcap")
+    result = record(writer, frames, camera)
+    with SessionReader(tmp_path / "s.mcap") as s:
+        decoded = sum(len(d.cd) for d in decode_packets(s.packets()))
+        assert s.metadata()["recording"]["events"]["events"] == decoded
+    assert result.events.events == decoded > 100_000
+    assert summarize_session(tmp_path / "s.mcap")["events"] == decoded
+
+
+def test_evt21_counts_match_the_decoder_in_both_word_orders():
+    from drivers.stream_decoder import StreamDecoder, count_events
+
+    rng = np.random.default_rng(5)
+    words = [(0x8 << 28 | 5, 0)]  # TIME_HIGH first (hi, lo)
+    for _ in range(400):
+        kind = int(rng.integers(0, 2)) if rng.random() < 0.9 else 0xA
+        x, y = int(rng.integers(0, 32)) * 32, int(rng.integers(0, 480))
+        words.append((kind << 28 | (int(rng.integers(0, 64)) << 22) | x << 11 | y, int(rng.integers(0, 2**32))))
+    for legacy in (False, True):
+        halves = np.array([h for hi, lo in words for h in ((hi, lo) if legacy else (lo, hi))], "<u4").tobytes()
+        decoder = StreamDecoder("EVT21", 1280, 720, "legacy" if legacy else "little")
+        cd, _ = decoder.decode(halves)
+        assert count_events(halves, "EVT21", "legacy" if legacy else "little") == len(cd) > 1000
