@@ -115,6 +115,11 @@ def test_chunks_without_a_crc_are_said_to_be_uncheckable(session_file, tmp_path,
     assert main(["info", str(plain)]) == 0
     out = capsys.readouterr().out
     assert "carry no CRC (NOT CHECKABLE" in out
+    fixed = tmp_path / "fixed.mcap"
+    assert main(["recover", str(plain), "--out", str(fixed)]) == 0
+    assert "carry no CRC: damage inside them cannot be detected" in capsys.readouterr().out
+    assert main(["info", str(fixed)]) == 0  # the copy has CRCs of its own: it still says where it came from
+    assert "nothing found lost; " in capsys.readouterr().out
     assert main(["info", str(session_file)]) == 0
     assert "every one matches its CRC and its index" in capsys.readouterr().out
 

@@ -17,6 +17,7 @@ with the byte range; the reader turns it into one line naming the range and `rig
 
 from __future__ import annotations
 
+import io
 import struct
 import zlib
 from collections.abc import Iterator
@@ -158,19 +159,42 @@ def _chunk_data(body: memoryview, damage) -> tuple[bytes, int]:
         raise damage("its data does not fill the record")
     compressed = body[at:]
     try:
-        if compression == "zstd":
-            data = zstandard.ZstdDecompressor().decompressobj().decompress(compressed)
-        elif compression == "lz4":
-            data = lz4.frame.decompress(compressed)
-        elif compression == "":
-            data = bytes(compressed)
-        else:
-            raise damage(f"unknown compression {compression!r}")
-    except (zstandard.ZstdError, RuntimeError, ValueError):
+        data = _decompress(compressed, compression, damage)
+    except (zstandard.ZstdError, RuntimeError, ValueError, EOFError, MemoryError):
         raise damage(f"it does not decompress ({compression})") from None
     if len(data) > _MAX_CHUNK_BYTES or (crc == 0 and len(data) != size):
         raise damage(f"it decompresses to {len(data)} bytes, its header says {size}")
     return data, crc
+
+
+def _decompress(compressed: memoryview, compression: str, damage) -> bytes:
+    """The decompressed bytes, sized by the frame's own content size (bounded, so a damaged size cannot
+    exhaust memory); a frame that states none is read in pieces up to the same bound."""
+    if compression == "":
+        return bytes(compressed)
+    if compression == "zstd":
+        stated = zstandard.frame_content_size(compressed)
+        if stated > _MAX_CHUNK_BYTES:
+            raise damage(f"its zstd frame claims {stated} bytes")
+        if stated >= 0:
+            return zstandard.ZstdDecompressor().decompress(compressed, max_output_size=stated)
+        reader = zstandard.ZstdDecompressor().stream_reader(bytes(compressed))
+    elif compression == "lz4":
+        stated = lz4.frame.get_frame_info(compressed).get("content_size") or 0
+        if stated > _MAX_CHUNK_BYTES:
+            raise damage(f"its lz4 frame claims {stated} bytes")
+        if stated:
+            return lz4.frame.decompress(compressed)
+        reader = lz4.frame.LZ4FrameFile(io.BytesIO(bytes(compressed)))
+    else:
+        raise damage(f"unknown compression {compression!r}")
+    pieces, total = [], 0
+    while piece := reader.read(1 << 20):
+        total += len(piece)
+        if total > _MAX_CHUNK_BYTES:
+            raise damage(f"it decompresses to more than {_MAX_CHUNK_BYTES} bytes")
+        pieces.append(piece)
+    return b"".join(pieces)
 
 
 def _messages(data: memoryview, wanted: set[int], damage) -> tuple[list[Message], dict[int, int]]:

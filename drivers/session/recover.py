@@ -1,14 +1,18 @@
 """Salvage a damaged session: copy every intact record to a new, indexed file and say what was lost.
 
 Disks, cards and copies damage files in the middle as well as at the end. The file is read record
-by record without trusting the library's reader: a chunk is kept only if it decompresses to its
-stated size, matches its CRC and every record inside parses. A record that fails is skipped and
-reading resumes at the next record that checks out: the next offset the summary's indexes name,
-when the summary is intact (its own CRC matches), else the next position whose opcode, length and
-contents parse (a chunk must also decompress and match its CRC). Every record must fill its length
-exactly, so a damaged length cannot swallow the records after it. Schemas and channels come from
-whichever copy survives, a CRC-checked one (inside a chunk, or an intact summary) first; metadata
-and attachments (CRC-checked) are copied.
+by record without trusting the library's reader: a chunk is kept only if it decompresses, matches
+its CRC and every record inside parses. Its size field is only a hint (zstd and lz4 frames carry
+their own length): bytes that match the CRC are kept whatever the field says, and the report notes
+the repaired header. A chunk whose CRC is 0 (a writer may leave it out) cannot be checked: it is
+kept, and the report counts such chunks. Where the intact summary indexes a chunk, anything else
+found there (a zeroed chunk, another opcode or length) is damage, never an empty chunk. A record
+that fails is skipped and reading resumes at the next record that checks out: the next offset the
+summary's indexes name, when the summary is intact (its own CRC matches), else the next position
+whose opcode, length and contents parse (a chunk must also decompress and match its CRC). Every
+record must fill its length exactly, so a damaged length cannot swallow the records after it.
+Schemas and channels come from whichever copy survives, a CRC-checked one (inside a chunk, or an
+intact summary) first; metadata and attachments (CRC-checked) are copied.
 
 What was lost (byte ranges, the chunks and time ranges they held, messages per topic) is printed
 and written into the new file's `recording` metadata under "recovered", so `rig info` says the
@@ -23,6 +27,7 @@ import json
 import mmap
 import os
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,6 +73,10 @@ _READERS = {Opcode.ATTACHMENT: Attachment, Opcode.ATTACHMENT_INDEX: AttachmentIn
 # message that parses may still hold damaged bytes; not Header, which only starts a file.
 _RESYNC_OPCODES = np.array(sorted(set(_READERS) - {Opcode.HEADER}), np.uint8)
 _SCAN_BLOCK = 4 << 20
+# Decompressed chunks beyond this are refused as damage (or a decompression bomb): the size field is not
+# trusted, so this bounds memory. Writers use chunks of a few MiB; the mcap reader refuses records over 4 GiB.
+_MAX_CHUNK_BYTES = 1 << 30
+_DECOMPRESS_PIECE = 1 << 20  # frames that do not state their length
 
 
 @dataclass
@@ -91,6 +100,16 @@ class _Item:
                 item.t0 = r.log_time if item.t0 is None else min(item.t0, r.log_time)
                 item.t1 = r.log_time if item.t1 is None else max(item.t1, r.log_time)
         return item
+
+
+@dataclass
+class _ChunkContents:
+    """The records of a chunk that checked out, and what checking them found."""
+
+    records: list
+    crc_checked: bool  # False: the chunk carries no CRC, so damage inside it cannot be detected
+    size_field: int    # what its header says it decompresses to
+    size: int          # what it does (differs only where the CRC matched: the field was damaged)
 
 
 class _Bad(Exception):
@@ -135,6 +154,8 @@ class RecoveryReport:
     lost: dict[str, int] | None = None  # messages lost per topic; None where no count survived
     lost_records: list[str] = field(default_factory=list)  # metadata/attachments lost, by name where known
     index_used: bool = False  # the summary was intact and guided the reading
+    unchecked_chunks: int = 0  # chunks kept that carry no CRC (and no data-section CRC covers them)
+    repaired: list[str] = field(default_factory=list)  # damaged chunk headers whose contents checked out
     start_ns: int | None = None
     end_ns: int | None = None  # the last log time of the messages kept
 
@@ -158,7 +179,7 @@ class RecoveryReport:
         text = (f"recovered {sum(self.messages.values())} messages ({counts}) in {self.chunks_kept} chunks, "
                 f"{self.metadata} metadata records, {self.attachments} attachments")
         if not self.damage and not self.lost_records:
-            return text + "; nothing lost"
+            return text + (self._unchecked_note() or "; nothing lost") + self._repaired_note()
         ranges = "; ".join(f"{self.describe_range(d)}: {d.reason}" for d in self.damage)
         text += f"; skipped {len(self.damage)} damaged ranges ({self.bytes_lost} bytes, {self.chunks_skipped} chunks)"
         if ranges:
@@ -169,14 +190,28 @@ class RecoveryReport:
             text += "; messages lost: unknown (no index survived)"
         if self.lost_records:
             text += "; lost records: " + ", ".join(self.lost_records)
-        return text
+        return text + self._unchecked_note() + self._repaired_note()
+
+    def _unchecked_note(self) -> str:
+        """Said instead of (or after) what was lost: no CRC, so "nothing lost" cannot be known."""
+        if not self.unchecked_chunks:
+            return ""
+        return (f"; {self.unchecked_chunks} of {self.chunks_kept} chunks carry no CRC: "
+                f"damage inside them cannot be detected")
+
+    def _repaired_note(self) -> str:
+        if not self.repaired:
+            return ""
+        return f"; chunk headers repaired ({len(self.repaired)}): " + "; ".join(self.repaired)
 
     def to_dict(self) -> dict:
         """What goes into the recovered file's `recording` metadata under "recovered"."""
         return {"source": self.file, "complete": not self.damage and not self.lost_records,
                 "chunks_kept": self.chunks_kept, "chunks_skipped": self.chunks_skipped,
                 "bytes_lost": self.bytes_lost, "start_ns": self.start_ns, "lost": self.lost,
-                "lost_records": self.lost_records, "damage": [d.to_dict() for d in self.damage]}
+                "lost_records": self.lost_records, "damage": [d.to_dict() for d in self.damage],
+                # "complete" says nothing was found lost; this says how much could not be checked at all.
+                "unchecked_chunks": self.unchecked_chunks, "repaired": self.repaired}
 
 
 def recover_session(src: str | os.PathLike, dst: str | os.PathLike, *, compression: str = "zstd") -> RecoveryReport:
@@ -243,6 +278,8 @@ class _Salvage:
         self.metadata_names: dict[int, str] = {}    # offset -> name, from the summary
         self.attachment_names: dict[int, str] = {}
         self.known_offsets: list[int] = []  # where records start, by the intact summary
+        self.indexed_chunks: dict[int, ChunkIndex] = {}  # by offset, from the intact summary
+        self.data_end: tuple[int, DataEnd] | None = None  # where the data section ends, and its CRC
         self.verified: set[tuple[type, int]] = set()  # definitions from a CRC-checked chunk or summary
         self.loose_channels: set[int] = set()  # channels defined outside chunks, before the summary
         self.data_ended = False
@@ -261,8 +298,17 @@ class _Salvage:
                 self.report.damage.append(Damage(0, 8, "file start damaged (no MCAP magic)"))
             start = 8
         self._scan(start)
+        if self.report.unchecked_chunks and self._data_section_crc_matches():
+            self.report.unchecked_chunks = 0  # the data section's CRC covers every chunk
         self._drop_unreadable_schemas()
         self._account()
+
+    def _data_section_crc_matches(self) -> bool:
+        """The data end record's CRC (over the file up to it) is there and matches: nothing before it is damaged."""
+        if self.data_end is None or not self.data_end[1].data_section_crc:
+            return False
+        at, record = self.data_end
+        return zlib.crc32(self.buf[:at]) == record.data_section_crc
 
     def _read_summary(self) -> None:
         """The summary section, if the footer and the summary's CRC check out; else nothing from it."""
@@ -296,6 +342,7 @@ class _Salvage:
                 self._keep_definition(record, verified=bool(footer.summary_crc))
             elif isinstance(record, ChunkIndex):
                 self.chunk_indexes.append(record)
+                self.indexed_chunks[record.chunk_start_offset] = record
                 self.known_offsets.extend([record.chunk_start_offset, *record.message_index_offsets.values()])
             elif isinstance(record, Statistics):
                 self.statistics = record
@@ -356,12 +403,8 @@ class _Salvage:
                 last_chunk = pos  # message indexes right after a damaged chunk tell what it held
                 pos = end
                 continue
-            if isinstance(record, list):  # a chunk's records
-                self.items.append(_Item.of(pos, record, chunk=True))
-                for inner in record:
-                    if isinstance(inner, (Schema, Channel)):
-                        self._keep_definition(inner, verified=True)  # the chunk's CRC covers it
-                self.report.chunks_kept += 1
+            if isinstance(record, _ChunkContents):
+                self._keep_chunk(pos, record)
                 last_chunk = pos
             elif isinstance(record, Message):
                 self.items.append(_Item.of(pos, [record], chunk=False))
@@ -375,6 +418,7 @@ class _Salvage:
                     self.loose_channels.add(record.id)
             elif isinstance(record, DataEnd):
                 self.data_ended = True
+                self.data_end = (pos, record)
             elif isinstance(record, MessageIndex) and last_chunk is not None:
                 self.message_indexes.setdefault(last_chunk, []).append(record)
             elif isinstance(record, Statistics) and self.statistics is None:
@@ -385,9 +429,22 @@ class _Salvage:
             if isinstance(record, Footer):
                 break
 
+    def _keep_chunk(self, pos: int, contents: _ChunkContents) -> None:
+        self.items.append(_Item.of(pos, contents.records, chunk=True))
+        for inner in contents.records:
+            if isinstance(inner, (Schema, Channel)):
+                self._keep_definition(inner, verified=contents.crc_checked)  # checked only by the chunk's CRC
+        self.report.chunks_kept += 1
+        if not contents.crc_checked:
+            self.report.unchecked_chunks += 1
+        if contents.size != contents.size_field:
+            self.report.repaired.append(f"chunk at byte {pos} said it holds {contents.size_field} bytes, "
+                                        f"its CRC-checked contents are {contents.size}")
+
     def _parse(self, pos: int, *, checked: bool = False):
         """(opcode, length, record) of the record at `pos`, or _Bad. `checked`: a chunk comes back as
-        the list of its records (after decompression, size and CRC checks); an attachment's CRC is checked."""
+        its _ChunkContents (decompressed, CRC checked, and where the intact summary indexes a chunk, the
+        one it indexes); an attachment's CRC is checked."""
         buf = self.buf
         if pos + 9 > self.size:
             raise _Bad("record header cut short (file ends)")
@@ -397,6 +454,8 @@ class _Salvage:
             raise _Bad(f"not a record (opcode 0x{opcode:02x})")
         if length > self.size - pos - 9:
             raise _Bad(f"{Opcode(opcode).name.lower()} record runs past the end of the file")
+        if checked:
+            self._check_indexed_chunk(pos, opcode, length)
         body = buf[pos + 9:pos + 9 + length]
         record = _read_body(opcode, body)
         if record._parsed_bytes != length:
@@ -409,6 +468,14 @@ class _Salvage:
         if checked and isinstance(record, Attachment) and zlib.crc32(body[:-4]) != int.from_bytes(body[-4:], "little"):
             raise _Bad(f"attachment {record.name!r} fails its CRC")
         return opcode, length, record
+
+    def _check_indexed_chunk(self, pos: int, opcode: int, length: int) -> None:
+        """Where the intact summary says a chunk starts, anything but that chunk's opcode and length is damage:
+        a chunk with its header zeroed would otherwise read as an empty one, its CRC field 0 meaning "unchecked"."""
+        index = self.indexed_chunks.get(pos)
+        if index is not None and (opcode != Opcode.CHUNK or 9 + length != index.chunk_length):
+            raise _Bad(f"not the chunk the summary indexes here (opcode 0x{opcode:02x}, {9 + length} bytes; "
+                       f"indexed: a chunk of {index.chunk_length} bytes)")
 
     def _resync(self, pos: int) -> int:
         """The next position at or after `pos` where a record checks out, or the file's end."""
@@ -573,7 +640,7 @@ class _Salvage:
                                       record.data)
                 report.attachments += 1
             else:
-                for message in (self._parse(item.offset, checked=True)[2] if item.chunk else [record]):
+                for message in (self._parse(item.offset, checked=True)[2].records if item.chunk else [record]):
                     if isinstance(message, Message) and message.channel_id in channel_ids:
                         writer.add_message(channel_ids[message.channel_id], message.log_time, message.data,
                                            message.publish_time, message.sequence)
@@ -602,27 +669,15 @@ def _read_body(opcode: int, body) -> object:
     return record
 
 
-def _chunk_records(chunk: Chunk) -> list:
-    """The records inside a chunk, after checking it decompresses to its size and matches its CRC."""
-    size = chunk.uncompressed_size
-    if size > max(256 << 20, 64 * len(chunk.data)):
-        raise _Bad(f"chunk claims an implausible size ({size} bytes)")
-    try:
-        if chunk.compression == "zstd":
-            with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data)) as reader:
-                data = reader.read(size + 1)
-        elif chunk.compression == "lz4":
-            data = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=size + 1)
-        elif chunk.compression == "":
-            data = chunk.data
-        else:
-            raise _Bad(f"chunk compression {chunk.compression[:16]!r} unknown")
-    except (zstandard.ZstdError, RuntimeError, ValueError, OSError) as error:
-        raise _Bad(f"chunk does not decompress ({type(error).__name__})") from None
-    if len(data) != size:
-        raise _Bad(f"chunk decompresses to {len(data)} bytes, not {size}")
+def _chunk_records(chunk: Chunk) -> _ChunkContents:
+    """The records inside a chunk, after checking its decompressed bytes against its CRC (or, where it carries
+    none, against its size field: the only check left)."""
+    data = _decompressed(chunk)
+    size = len(data)
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise _Bad("chunk fails its CRC")
+    if not chunk.uncompressed_crc and size != chunk.uncompressed_size:
+        raise _Bad(f"chunk decompresses to {size} bytes, not {chunk.uncompressed_size} (and has no CRC)")
     records, pos = [], 0
     while pos < size:
         if pos + 9 > size:
@@ -634,4 +689,60 @@ def _chunk_records(chunk: Chunk) -> list:
         if opcode in (Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL):
             records.append(_read_body(opcode, memoryview(data)[pos + 9:pos + 9 + length]))
         pos += 9 + length
-    return records
+    return _ChunkContents(records, bool(chunk.uncompressed_crc), chunk.uncompressed_size, size)
+
+
+def _decompressed(chunk: Chunk) -> bytes:
+    """A chunk's bytes, decompressed without trusting its size field, and refused past _MAX_CHUNK_BYTES so
+    that a damaged chunk cannot exhaust memory. zstd and lz4 frames carry their own length: where the
+    frame gives it, one call decompresses exactly that much (the library fails on a frame of another
+    length); where it does not, the frame is decompressed a bounded piece at a time."""
+    if chunk.compression == "":
+        return chunk.data
+    if chunk.compression not in ("zstd", "lz4"):
+        raise _Bad(f"chunk compression {chunk.compression[:16]!r} unknown")
+    try:
+        declared = _frame_length(chunk)
+        if declared is not None and declared > _MAX_CHUNK_BYTES:
+            raise _Bad(f"chunk's {chunk.compression} frame claims {declared} bytes")
+        if declared is None:
+            return _decompressed_in_pieces(chunk)
+        if chunk.compression == "zstd":
+            return zstandard.ZstdDecompressor().decompress(chunk.data)
+        return lz4.frame.decompress(chunk.data)
+    except (zstandard.ZstdError, RuntimeError, ValueError, OSError, EOFError, MemoryError) as error:
+        raise _Bad(f"chunk does not decompress ({type(error).__name__})") from None
+
+
+def _frame_length(chunk: Chunk) -> int | None:
+    """The decompressed length the chunk's frame header states (None: it states none)."""
+    if chunk.compression == "zstd":
+        length = zstandard.frame_content_size(chunk.data)
+        return None if length < 0 else length
+    return lz4.frame.get_frame_info(chunk.data)["content_size"] or None  # 0: not stored
+
+
+def _decompressed_in_pieces(chunk: Chunk) -> bytes:
+    pieces, total = [], 0
+    for piece in _decompressed_pieces(chunk):
+        total += len(piece)
+        if total > _MAX_CHUNK_BYTES:
+            raise _Bad(f"chunk decompresses to more than {_MAX_CHUNK_BYTES >> 20} MiB")
+        pieces.append(piece)
+    return b"".join(pieces)
+
+
+def _decompressed_pieces(chunk: Chunk) -> Iterator[bytes]:
+    """The decompressed bytes of a chunk's (first) frame, a bounded piece at a time."""
+    if chunk.compression == "zstd":
+        yield from zstandard.ZstdDecompressor().read_to_iter(chunk.data, write_size=_DECOMPRESS_PIECE)
+        return
+    decompressor = lz4.frame.LZ4FrameDecompressor()
+    piece = decompressor.decompress(chunk.data, max_length=_DECOMPRESS_PIECE)
+    while True:
+        yield piece
+        if decompressor.eof or decompressor.needs_input:
+            break
+        piece = decompressor.decompress(b"", max_length=_DECOMPRESS_PIECE)
+    if not decompressor.eof:
+        raise _Bad("chunk's lz4 frame is cut short")

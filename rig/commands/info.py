@@ -128,13 +128,16 @@ def format_session(s: dict) -> str:
 
 def _recovered_lines(r: dict) -> list[str]:
     """What `rig recover` could not read, as it wrote it into the session's `recording` record."""
+    unchecked = r.get("unchecked_chunks") or 0
+    caveat = (f"; {unchecked} of its chunks carried no CRC: damage inside them could not be detected"
+              if unchecked else "")
     if r.get("complete"):
-        return [f"recovered   from {r.get('source')}: nothing lost"]
+        return [f"recovered   from {r.get('source')}: nothing found lost{caveat}"]
     lost = r.get("lost")
     lost_text = ", ".join(f"{topic} {n}" for topic, n in sorted(lost.items())) if lost else "unknown"
     damage = r.get("damage") or []
     lines = [f"INCOMPLETE  recovered from {r.get('source')}: {len(damage)} damaged ranges, "
-             f"{r.get('chunks_skipped', 0)} chunks skipped ({r.get('bytes_lost', 0)} bytes); lost {lost_text}"]
+             f"{r.get('chunks_skipped', 0)} chunks skipped ({r.get('bytes_lost', 0)} bytes); lost {lost_text}{caveat}"]
     start = r.get("start_ns")
     for d in damage:
         where = f"bytes {d['bytes'][0]}..{d['bytes'][1]}"
