@@ -180,6 +180,9 @@ def bag_frames(bag: Bag, topic: str, timing: FrameTiming) -> Iterator[RSFrame]:
         bits = (timing.bit_depth or 16) if image.dtype == np.uint16 else 8
         yield RSFrame(image=image, pixel_format=fmt, bit_depth=bits, frame_id=k, exposure_start_ns=int(start_ns),
                       exposure_ns=int(exposure_ns), line_time_ns=int(line_ns), host_time_ns=log_ns)
+    # Read to its end, so the bag checks its count of readouts too: one lost would time every frame after it wrongly.
+    for _ in readouts or ():
+        pass
 
 
 _STAMP_TRUSTED_NS = 1_000_000_000
