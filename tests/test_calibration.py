@@ -63,6 +63,7 @@ def test_sync_needs_triggers_that_match_frames():
 # background's own texture (less contrast at their edges than the other photographs they were cut from before).
 @pytest.mark.parametrize("scene, speed, seconds, fine_limit_us", [("objects", 400, 2.0, 4000),
                                                                      ("translate", 1500, 1.0, 1000)])
+@pytest.mark.slow
 def test_content_based_sync_without_triggers(scene, speed, seconds, fine_limit_us):
     config = SimConfig(rs=RSCameraConfig(width=320, height=180), events=EventCameraConfig(width=320, height=180),
                        scene=SceneConfig(name=scene, speed=speed), sync=SyncConfig(enabled=False), seed=2)
@@ -138,6 +139,7 @@ NO_WIRE_RIGS = [pytest.param(2, -20.0, 40.0, (640, 360), id="-20ppm-40us-640x360
                 pytest.param(17, -50.0, 15.0, (1280, 720), id="-50ppm-15us-1280x720")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed, drift_ppm, line_us, event_size", NO_WIRE_RIGS)
 def test_calibrate_all_without_trigger_wire(tmp_path, capsys, seed, drift_ppm, line_us, event_size):
     # No ExposureActive wire: every light step (board blinks, LED edges) seen as a band edge in the
@@ -170,6 +172,7 @@ def test_calibrate_all_without_trigger_wire(tmp_path, capsys, seed, drift_ppm, l
     assert out.with_suffix(".sync.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_calibrate_all_end_to_end(calibration_session, tmp_path, capsys):
     path, rig = calibration_session
     out = tmp_path / "calib.json"
@@ -213,6 +216,7 @@ def _import_capture(path, tmp_path, *, until_tau_s: float | None = None, clock: 
     return session
 
 
+@pytest.mark.slow
 def test_calibrate_all_on_an_imported_session(calibration_session, tmp_path):
     path, _ = calibration_session
     session = _import_capture(path, tmp_path)
@@ -221,6 +225,7 @@ def test_calibrate_all_on_an_imported_session(calibration_session, tmp_path):
     assert abs(load(out).line_time_us - 40.0) / 40.0 <= 0.002
 
 
+@pytest.mark.slow
 def test_calibrate_all_without_an_led_phase(calibration_session, tmp_path, capsys):
     """A blinking board only, imported (issue 19): sync and homography from the session, the line time
     from its readout records with a warning on how to measure it, and the file written."""
@@ -416,6 +421,7 @@ def test_line_time_reading_bottom_to_top():
     assert abs(result.line_time_us / (line_ns / 1e3) - 1) <= 0.002 and abs(result.row0_offset_us) < 20
 
 
+@pytest.mark.slow
 def test_a_refreshing_monitor_still_calibrates_without_the_wire(tmp_path, capsys):
     # A real LCD refreshes top to bottom (most of 16.7 ms at 60 Hz): a blink reaches the board's last
     # rows that long after its first, so its events are a burst as long as the scan, not a few us.
@@ -499,6 +505,7 @@ def test_slow_blinks_on_a_quiet_sensor_are_all_found(blink_hz, noise_per_s):
     assert list(polarity) == [k % 2 for k in range(len(blinks))] and len(bursts["led"][0]) == 0
 
 
+@pytest.mark.slow
 def test_a_calibration_from_a_salvaged_session_says_it_is_incomplete(calibration_session, tmp_path, capsys):
     """No silent loss: calibrating what `rig recover` kept of a damaged session works, and says what was lost,
     on screen and in the calibration file's sources."""

@@ -183,6 +183,8 @@ def test_comparison_streams_the_truth():
     assert len(held) < 100  # read only as far as the last target needed
 
 
+@pytest.mark.slow
+@pytest.mark.browser
 def test_report_page_in_headless_chromium(corrected, tmp_path):
     """The page in a real browser: no console errors, every video decodes frames, the screenshot is not blank."""
     playwright = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (the dev extra)")

@@ -151,6 +151,7 @@ def test_recover_truncated_session(session, tmp_path):
     assert 0 < report.bytes_lost < len(data) * 0.1 + (1 << 18)
 
 
+@pytest.mark.slow
 def test_sigkill_mid_recording_then_recover(tmp_path):
     out = tmp_path / "killed.mcap"
     cmd = [sys.executable, "-m", "rig.cli", "simulate", "--out", str(out), "--duration", "30",
