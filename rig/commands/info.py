@@ -109,6 +109,8 @@ def format_session(s: dict) -> str:
     if s.get("correction"):
         c = s["correction"]
         lines.append(f"output of   rig correct: {c.get('session')} with {c.get('model')} ({c.get('calibration')})")
+    elif s["drops"] is not None and None in s["drops"].values():  # imported: the other tool kept no count
+        lines.append("drops       unknown: not recorded by rig record (imported)")
     elif s["drops"] is not None:
         lines.append(f"drops       frames {s['drops']['frames']}, event packets {s['drops']['event_packets']}")
     else:
