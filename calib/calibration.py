@@ -8,15 +8,21 @@ One versioned JSON file. Fixed keys other programs rely on:
   clock model, `drivers.sim.clock.EventToRSClock`);
 * `line_time_us`.
 
-More keys are kept: `exposure_us`, `row0_offset_us`, `residuals`, `source_session`, ...
+More keys are kept: `exposure_us`, `row0_offset_us`, `residuals`, `sources`, `source_session`, ...
+
+`SCHEMA` says what each key the project reads must hold; `load` refuses anything else (wrong type, out of
+range, NaN, not JSON, not UTF-8, absurdly large or deep) with one `CalibrationError` line naming the file
+and the key, and `save` refuses to write what `load` would refuse. Keys it does not name are kept as they are.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -27,7 +33,7 @@ from calib.errors import CalibrationError
 from drivers.events import EVENT_DTYPE
 from drivers.sim.clock import EventToRSClock
 
-__all__ = ["CALIBRATION_VERSION", "Calibration", "load", "save"]
+__all__ = ["CALIBRATION_VERSION", "SCHEMA", "Calibration", "Rule", "load", "save", "validate"]
 
 CALIBRATION_VERSION = 1
 
@@ -135,76 +141,258 @@ class Calibration:
 
     @classmethod
     def from_dict(cls, data: dict, source: object = "calibration") -> Calibration:
-        def fail(problem: str) -> CalibrationError:
-            return CalibrationError(f"{source}: {problem}")
+        """A calibration from the file's object, every key checked against `SCHEMA` (`CalibrationError` if not)."""
+        validate(data, source)
+        homography, clock, line = (data.get(k) for k in ("homography_event_to_rs", "clock", "line_time_us"))
+        return cls(rs_size=tuple(int(v) for v in data["rs_size"]), event_size=tuple(int(v) for v in data["event_size"]),
+                   homography_event_to_rs=None if homography is None else np.array(homography, np.float64),
+                   clock_scale=None if clock is None else float(clock["scale"]),
+                   clock_offset_us=None if clock is None else float(clock["offset_us"]),
+                   line_time_us=None if line is None else float(line),
+                   extra={k: v for k, v in data.items() if k not in _ATTRIBUTE_KEYS})
 
-        if not isinstance(data, dict):
-            raise fail("not a JSON object")
-        version = data.get("version")
-        if not isinstance(version, int) or isinstance(version, bool):
-            raise fail("missing integer 'version'")
-        if version > CALIBRATION_VERSION:
-            raise fail(f"version {version} is newer than this software understands ({CALIBRATION_VERSION}); "
-                       "upgrade hybrid-rig")
-        sizes = {}
-        for key in ("rs_size", "event_size"):
-            value = data.get(key)
-            if (not isinstance(value, list) or len(value) != 2
-                    or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)):
-                raise fail(f"'{key}' must be [width, height] in pixels")
-            sizes[key] = (value[0], value[1])
-        homography = data.get("homography_event_to_rs")
-        if homography is not None:
-            try:
-                homography = np.array(homography, np.float64)
-            except (TypeError, ValueError):
-                raise fail("'homography_event_to_rs' must be a 3x3 array of numbers") from None
-            if homography.shape != (3, 3) or not np.isfinite(homography).all():
-                raise fail("'homography_event_to_rs' must be a 3x3 array of finite numbers")
-            if abs(np.linalg.det(homography)) < 1e-12:
-                raise fail("'homography_event_to_rs' is singular")
-        clock = data.get("clock")
-        scale = offset = None
-        if clock is not None:
-            if not isinstance(clock, dict) or not all(isinstance(clock.get(k), int | float) for k in
-                                                      ("scale", "offset_us")):
-                raise fail("'clock' must have numbers 'scale' and 'offset_us'")
-            scale, offset = float(clock["scale"]), float(clock["offset_us"])
-            if not (math.isfinite(scale) and math.isfinite(offset)) or not 0.99 < scale < 1.01:
-                raise fail(f"clock scale {scale} is not within 1 +- 1% (event and RS clocks both count us)")
-        line = data.get("line_time_us")
-        if line is not None and (not isinstance(line, int | float) or not 0 < line < 1e5):
-            raise fail("'line_time_us' must be a positive number of microseconds")
-        fixed = {"version", "rs_size", "event_size", "homography_event_to_rs", "clock", "line_time_us"}
-        return cls(rs_size=sizes["rs_size"], event_size=sizes["event_size"], homography_event_to_rs=homography,
-                   clock_scale=scale, clock_offset_us=offset, line_time_us=None if line is None else float(line),
-                   extra={k: v for k, v in data.items() if k not in fixed})
+
+# --- the file's schema --------------------------------------------------------------------------------------------
+MAX_FILE_BYTES = 16 << 20  # a real calibration is a few kB: refuse what cannot be one before parsing it
+MAX_NESTING = 32  # a real one nests 5 deep; far deeper breaks `save` (the indenting JSON encoder recurses)
+MAX_DRIFT = 1e-3  # 1000 ppm: clock crystals drift tens of ppm, a few hundred at worst; more is a bad fit or unit
+LINE_TIME_US = (0.1, 10_000.0)  # high-speed 4K readouts are under 1 us a row, slow-scan sensors take ms
+MAX_OFFSET_US = 1e17  # ~3000 years: the offset between any two epochs, still exact after rounding to int64 us
+# Its largest entry: any usual normalisation (h22 = 1, unit norm) is within this; outside, cv2 maps points to 0 or inf.
+HOMOGRAPHY_SCALE = (1e-3, 1e9)
+MAX_CONDITION = 1e12  # nearer singular, its inverse (the pixel maps) keeps under 4 digits
+MAX_SIDE_PX = 1 << 16  # the largest sensors are ~14k pixels wide; more is a typo that would exhaust memory
+
+
+def _is_number(value: object) -> bool:
+    """int or float (numpy's too), never a bool: JSON's true is a Python int."""
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
+
+
+def _number(low: float = -math.inf, high: float = math.inf) -> Callable[[object], bool]:
+    """A finite number within [low, high] (NaN and Infinity, which json.loads accepts, are not)."""
+    def accepts(value: object) -> bool:
+        try:
+            return _is_number(value) and math.isfinite(float(value)) and low <= float(value) <= high
+        except OverflowError:  # an integer too large for a float
+            return False
+    return accepts
+
+
+def _integer(low: int, high: int | float = math.inf) -> Callable[[object], bool]:
+    def accepts(value: object) -> bool:
+        return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_) and low <= value <= high
+    return accepts
+
+
+def _size(value: object) -> bool:
+    side = _integer(1, MAX_SIDE_PX)
+    return isinstance(value, list | tuple) and len(value) == 2 and all(side(v) for v in value)
+
+
+def _invertible_3x3(value: object) -> bool:
+    rows = value.tolist() if isinstance(value, np.ndarray) else value
+    if not (isinstance(rows, list | tuple) and len(rows) == 3
+            and all(isinstance(row, list | tuple) and len(row) == 3 and all(map(_number(), row)) for row in rows)):
+        return False
+    matrix = np.array(rows, np.float64)
+    if not HOMOGRAPHY_SCALE[0] <= np.abs(matrix).max() <= HOMOGRAPHY_SCALE[1]:
+        return False
+    try:
+        return bool(np.linalg.cond(matrix) < MAX_CONDITION)  # scale-free, as a homography is
+    except np.linalg.LinAlgError:
+        return False
+
+
+def _is_object(value: object) -> bool:
+    return isinstance(value, dict)
+
+
+def _is_text(value: object) -> bool:
+    return isinstance(value, str)
+
+
+@dataclass(frozen=True)
+class Rule:
+    """What one key must hold. `nullable`: null means "not calibrated yet", as if the key were absent."""
+
+    expected: str
+    accepts: Callable[[object], bool]
+    required: bool = False
+    nullable: bool = False
+
+
+# Every key the project reads, in checking order (a parent before its "parent.child" keys, which are checked
+# only where the parent is given). Other keys are kept as they are, in `Calibration.extra`.
+SCHEMA: dict[str, Rule] = {
+    "version": Rule(f"a positive integer ({CALIBRATION_VERSION} for this software)", _integer(1), required=True),
+    "rs_size": Rule(f"[width, height]: two integers from 1 to {MAX_SIDE_PX} (pixels)", _size, required=True),
+    "event_size": Rule(f"[width, height]: two integers from 1 to {MAX_SIDE_PX} (pixels)", _size, required=True),
+    "homography_event_to_rs": Rule(f"an invertible 3x3 array of finite numbers (its largest entry "
+                                   f"{HOMOGRAPHY_SCALE[0]:g} to {HOMOGRAPHY_SCALE[1]:g} in magnitude)",
+                                   _invertible_3x3, nullable=True),
+    "clock": Rule('an object with numbers "scale" and "offset_us"', _is_object, nullable=True),
+    "clock.scale": Rule(f"a number within 1 +- {MAX_DRIFT:g} ({MAX_DRIFT * 1e6:.0f} ppm: both clocks count us)",
+                        _number(1 - MAX_DRIFT, 1 + MAX_DRIFT), required=True),
+    "clock.offset_us": Rule(f"a number (us) within +-{MAX_OFFSET_US:g}", _number(-MAX_OFFSET_US, MAX_OFFSET_US),
+                            required=True),
+    "line_time_us": Rule(f"a positive number (us) from {LINE_TIME_US[0]:g} to {LINE_TIME_US[1]:g}",
+                         _number(*LINE_TIME_US), nullable=True),
+    "exposure_us": Rule("a finite number >= 0 (us)", _number(0.0)),
+    "row0_offset_us": Rule("a finite number (us)", _number()),
+    "residuals": Rule("an object (calibration step -> its residuals)", _is_object),
+    "sources": Rule("an object (part -> where it came from)", _is_object),
+    "source_session": Rule("a string (the session's path)", _is_text),
+}
+_ATTRIBUTE_KEYS = {"version", "rs_size", "event_size", "homography_event_to_rs", "clock", "line_time_us"}
+
+
+def validate(data: object, source: object = "calibration") -> None:
+    """Refuse, with one line naming `source` and the key, the first value `SCHEMA` does not allow."""
+    if not isinstance(data, dict):
+        raise CalibrationError(f"{source}: not a JSON object (the top level is {_json_kind(data)})")
+    _check(data, "version", source)
+    if data["version"] > CALIBRATION_VERSION:  # a newer layout: say so before judging its other keys
+        raise CalibrationError(f"{source}: version {_shown(data['version'])} is newer than this software understands "
+                               f"({CALIBRATION_VERSION}); upgrade hybrid-rig")
+    for key in SCHEMA:
+        _check(data, key, source)
+    _check_nesting(data, source)
+
+
+def _check(data: dict, key: str, source: object) -> None:
+    parent, _, name = key.rpartition(".")
+    holder = data.get(parent) if parent else data
+    if not isinstance(holder, dict):  # the parent is absent or null (anything else was refused by its own rule)
+        return
+    rule = SCHEMA[key]
+    if name not in holder:
+        if rule.required:
+            raise CalibrationError(f'{source}: "{key}" is missing: it must be {rule.expected}')
+        return
+    value = holder[name]
+    if not (value is None and rule.nullable) and not rule.accepts(value):
+        raise CalibrationError(f'{source}: "{key}" must be {rule.expected}, not {_shown(value)}')
+
+
+def _check_nesting(data: dict, source: object) -> None:
+    for key, value in data.items():
+        if _depth(value) > MAX_NESTING:
+            raise CalibrationError(f"{source}: {_shown(key)} is nested more than {MAX_NESTING} levels deep; "
+                                   "no calibration value is")
+
+
+def _depth(value: object) -> int:
+    """How deeply lists and objects nest in `value` (without recursion: it may be nested thousands deep)."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, dict | list | tuple):
+            deepest = max(deepest, depth)
+            stack.extend((child, depth + 1) for child in (item.values() if isinstance(item, dict) else item))
+    return deepest
+
+
+def _shown(value: object, levels: int = 2, width: int = 72) -> str:
+    """`value` as JSON on one short line, for a message (bounded: it may be huge or nested deeply)."""
+    text = _as_json(value, levels)
+    return text if len(text) <= width else text[:width - 3] + "..."
+
+
+def _as_json(value: object, levels: int) -> str:
+    if isinstance(value, np.ndarray | np.generic):
+        value = value.tolist()
+    if isinstance(value, dict | list | tuple):
+        return _container_json(value, levels)
+    try:
+        return json.dumps(value[:80] if isinstance(value, str) else value)  # true, null, NaN, "text" as in the file
+    except (TypeError, ValueError):  # not JSON, or an integer of more digits than Python prints
+        return f"a {type(value).__name__}"
+
+
+def _container_json(value: dict | list | tuple, levels: int) -> str:
+    """The first few items, `levels` deep; "..." for the rest."""
+    opening, closing = "{}" if isinstance(value, dict) else "[]"
+    if not value or levels <= 0:
+        return opening + ("..." if value else "") + closing
+    if isinstance(value, dict):
+        parts = [f"{_as_json(str(k), 0)}: {_as_json(v, levels - 1)}" for k, v in itertools.islice(value.items(), 4)]
+    else:
+        parts = [_as_json(v, levels - 1) for v in itertools.islice(value, 4)]
+    return opening + ", ".join(parts + ["..."] * (len(value) > 4)) + closing
+
+
+def _json_kind(value: object) -> str:
+    kinds = ((bool, "a boolean"), (int | float, "a number"), (str, "a string"), (list, "an array"))
+    return next((name for kind, name in kinds if isinstance(value, kind)), "null" if value is None else "not JSON")
+
+
+# --- the file -----------------------------------------------------------------------------------------------------
+class _DuplicateKey(Exception):
+    def __init__(self, key: str):
+        super().__init__(key)
+        self.key = key
+
+
+def _refuse_duplicate_keys(pairs: list[tuple[str, object]]) -> dict:
+    """json.loads keeps the last of two equal keys: a silent loss of the first value."""
+    data = dict(pairs)
+    if len(data) < len(pairs):
+        seen: set[str] = set()
+        raise _DuplicateKey(next(k for k, _ in pairs if k in seen or seen.add(k)))
+    return data
 
 
 def load(path: str | os.PathLike) -> Calibration:
     """Read and validate a calibration file.
 
     Raises:
-        CalibrationError: missing file, not JSON, or invalid content (one line, naming the file).
+        CalibrationError: missing file, not JSON, or invalid content (one line, naming the file and the key).
     """
     path = Path(path)
+    return Calibration.from_dict(_parse(_read_text(path), path), path)
+
+
+def _read_text(path: Path) -> str:
     try:
-        text = path.read_text()
+        with path.open("rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)  # bounded: a huge file is refused, not read into memory
     except FileNotFoundError:
         raise CalibrationError(f"{path}: no such calibration file") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise CalibrationError(f"{path}: cannot read: {error}") from None
+    except OSError as error:
+        raise CalibrationError(f"{path}: cannot read: {error.strerror or error}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise CalibrationError(f"{path}: over {MAX_FILE_BYTES >> 20} MiB, far larger than a calibration file")
     try:
-        data = json.loads(text)
+        return raw.decode("utf-8-sig")  # JSON is UTF-8; an editor's byte-order mark is harmless
+    except UnicodeDecodeError as error:
+        raise CalibrationError(f"{path}: not a calibration file: byte {error.start} is not UTF-8 text") from None
+
+
+def _parse(text: str, path: Path) -> object:
+    try:
+        return json.loads(text, object_pairs_hook=_refuse_duplicate_keys)
     except json.JSONDecodeError as error:
         raise CalibrationError(f"{path}: not valid JSON ({error.msg} at line {error.lineno})") from None
-    return Calibration.from_dict(data, path)
-
+    except _DuplicateKey as error:
+        raise CalibrationError(f"{path}: {_shown(error.key)} is given twice; keep one") from None
+    except RecursionError:
+        raise CalibrationError(f"{path}: nested too deeply to read (JSON arrays or objects thousands deep); "
+                               "no calibration value is") from None
+    except ValueError:  # an integer literal of thousands of digits (Python's int_max_str_digits)
+        raise CalibrationError(f"{path}: not valid JSON (a number with thousands of digits)") from None
+    except MemoryError:
+        raise CalibrationError(f"{path}: too large to read as JSON") from None
 
 def save(calibration: Calibration, path: str | os.PathLike) -> Path:
-    """Write atomically (beside, then renamed), so a crash never leaves half a calibration."""
+    """Write atomically (beside, then renamed), so a crash never leaves half a calibration.
+
+    Raises:
+        CalibrationError: a value `load` would refuse (nothing is written: a file that never loads is a loss).
+    """
     path = Path(path)
     text = json.dumps(calibration.to_dict(), indent=2, default=_jsonable)
+    validate(json.loads(text), f"{path} (not written)")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else ".")
     with os.fdopen(fd, "w") as f:
         f.write(text + "\n")

@@ -33,6 +33,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     board.add_argument("--size", type=_size, default=(1920, 1080), help="image WIDTHxHEIGHT (default 1920x1080)")
     board.add_argument("--board", default=BOARD, help=BOARD_HELP)
     board.set_defaults(run=run_board)
+    from rig import calibration_target as target_page  # no heavy imports: the board is drawn when run
+
+    target = steps.add_parser("target", help="write a page that blinks the board and prompts each pose (HTML)")
+    target.add_argument("--out", required=True, type=Path, help="page to write (.html), opened in a browser")
+    target.add_argument("--size", type=_size, default=(1920, 1080),
+                        help="board image WIDTHxHEIGHT, best the monitor's (default 1920x1080)")
+    target.add_argument("--board", default=BOARD, help=BOARD_HELP)
+    target.add_argument("--rate", type=float, default=target_page.DEFAULT_RATE_HZ,
+                        help=f"blinks a second while held (default {target_page.DEFAULT_RATE_HZ:g}; 2 to 5 suit "
+                             "calibration)")
+    target.add_argument("--poses", type=int, default=target_page.DEFAULT_POSES,
+                        help=f"poses to prompt (default {target_page.DEFAULT_POSES}: centre, corners, tilted)")
+    target.add_argument("--hold-s", type=float, default=target_page.DEFAULT_HOLD_S,
+                        help=f"seconds each pose is held still and blinks (default {target_page.DEFAULT_HOLD_S:g})")
+    target.add_argument("--move-s", type=float, default=target_page.DEFAULT_MOVE_S,
+                        help=f"seconds to move the board between poses (default {target_page.DEFAULT_MOVE_S:g})")
+    target.set_defaults(run=run_target)
     for step in STEPS:
         s = steps.add_parser(step, help=f"{step} from a session")
         s.add_argument("session", type=Path, help="the session (.mcap) to calibrate from")
@@ -57,6 +74,15 @@ def run_board(args: argparse.Namespace) -> int:
     if not cv2.imwrite(str(args.out), image):
         raise OSError(f"{args.out}: cannot write the board image")
     print(f"wrote {args.out} ({args.size[0]}x{args.size[1]}); show it full screen, blinking with black")
+    return 0
+
+
+def run_target(args: argparse.Namespace) -> int:
+    from rig.calibration_target import write_target_page
+
+    out = write_target_page(args.out, args.board, args.size, args.rate, args.poses, args.hold_s, move_s=args.move_s)
+    print(f"wrote {out}: {args.poses} poses, {args.hold_s:g} s each at {args.rate:g} Hz; open it on the monitor "
+          "the cameras see, start recording, press start")
     return 0
 
 
