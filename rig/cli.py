@@ -82,6 +82,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run(args)
     except (RigError, OSError, ValueError) as error:
         print(f"rig: error: {error}", file=sys.stderr)
+    except (RecursionError, MemoryError) as error:  # hostile or absurd input to a parser: still one line
+        print(f"rig: error: {type(error).__name__}: the input is nested too deep or too large to read",
+              file=sys.stderr)
     except KeyboardInterrupt:
         print("rig: interrupted", file=sys.stderr)
         return 130
