@@ -22,6 +22,7 @@ from calib.homography import BoardSpec, HomographyResult, blink_views, detect_bo
 from calib.light_steps import split_bursts, sync_from_light_steps
 from calib.line_time import LineTimeResult, band_edges_rs_us, line_time_from_led
 from calib.markers import Marker, marker_report, match_markers, sync_from_markers
+from calib.quality import BoardView, CalibrationQuality, assess_quality
 from calib.time_sync import (
     SyncMethod,
     SyncResult,
@@ -163,7 +164,7 @@ def calibrate_line_time(data: SessionData, sync: SyncResult) -> LineTimeResult:
 
 
 def calibrate_homography(data: SessionData, sync: SyncResult, *, board: BoardSpec | None = None,
-                         method: str = "ransac") -> tuple[HomographyResult, list]:
+                         method: str = "ransac") -> tuple[HomographyResult, list[BoardView]]:
     """Board corners in RS frames and event blink views at the same time, pooled into one homography."""
     spec = board or BoardSpec()
     w, h = data.event_size
@@ -197,7 +198,8 @@ def calibrate_homography(data: SessionData, sync: SyncResult, *, board: BoardSpe
         common, ie, ir = np.intersect1d(ids_e, ids_r, return_indices=True)
         if len(common) >= 4:
             pairs.append((corners_e[ie], corners_r[ir]))
-            used.append((t_on, [int(data.frames[k].frame_id) for k in candidates], len(common)))
+            used.append(BoardView(float(t_on), [int(data.frames[k].frame_id) for k in candidates], common,
+                                  corners_e[ie], corners_r[ir]))
     return fit_homography(pairs, method=method), used
 
 
@@ -231,14 +233,18 @@ class RigCalibration:
     sync: SyncResult | None = None
     line: LineTimeResult | None = None
     homography: HomographyResult | None = None
-    board_views: list = field(default_factory=list)  # (t_on, frame ids, corners) per board view used
+    board_views: list[BoardView] = field(default_factory=list)  # the views the homography used
     sources: dict[str, str] = field(default_factory=dict)  # part -> where it came from, for the summary
     warnings: list[str] = field(default_factory=list)
+    quality: CalibrationQuality | None = None  # coverage, residuals per pose, the verdict (calib.quality)
 
     def save(self, out: str | os.PathLike, data: SessionData) -> Calibration:
         calibration = update_calibration(out, data, sync=self.sync, line=self.line, homography=self.homography)
-        if self.sources:
-            calibration.extra["sources"] = {**calibration.extra.get("sources", {}), **self.sources}
+        if self.sources or self.quality is not None:
+            if self.sources:
+                calibration.extra["sources"] = {**calibration.extra.get("sources", {}), **self.sources}
+            if self.quality is not None:
+                calibration.extra["quality"] = self.quality.to_dict()
             save(calibration, out)
         return calibration
 
@@ -315,6 +321,8 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
         sync = dataclasses.replace(sync, markers=marker_report(sync, data.markers, data.frames))
     result.sync, result.line = sync, line
     result.sources["sync"] = _sync_source(sync)
+    h = result.homography.homography_event_to_rs if result.homography is not None else known_homography
+    result.quality = assess_quality(result.board_views, h, data.rs_size, data.event_size, sync=sync, line=line)
     if data.losses:  # in the file's sources and on screen: every part rests on what survived
         result.sources["session"] = f"INCOMPLETE: {data.losses}"
         result.warnings.append(f"{data.path.name} is incomplete ({data.losses}): this calibration rests on "

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_calibration", "plot_homography", "plot_line_time", "plot_sync"]
+__all__ = ["plot_calibration", "plot_coverage", "plot_homography", "plot_line_time", "plot_poses", "plot_sync"]
 
 
 def _figure():
@@ -32,7 +32,63 @@ def plot_calibration(result, rs_size: tuple[int, int], out: str | os.PathLike) -
     if result.homography is not None:
         plot_homography(result.homography, rs_size, out.with_suffix(".homography.png"))
         written.append(out.with_suffix(".homography.png"))
+    if result.quality is not None:
+        plot_coverage(result.quality, result.board_views, out.with_suffix(".coverage.png"))
+        written.append(out.with_suffix(".coverage.png"))
+        if result.quality.poses:
+            plot_poses(result.quality, out.with_suffix(".poses.png"))
+            written.append(out.with_suffix(".poses.png"))
     return written
+
+
+def plot_coverage(quality, views, path: str | os.PathLike) -> None:
+    """Where the board's corners fell on each sensor, one colour per pose; an empty quarter is shaded red."""
+    plt = _figure()
+    sensors = list(quality.coverage.items())
+    fig, axes = plt.subplots(1, len(sensors), figsize=(6 * len(sensors), 3.9))
+    colours = plt.get_cmap("tab10")
+    pose_of = _pose_of_views(quality, views)
+    for ax, (sensor, coverage) in zip(np.atleast_1d(axes), sensors, strict=True):
+        w, h = coverage["size"]
+        for quarter, n in coverage["quarters"].items():
+            if n == 0:
+                x0 = w / 2 if quarter.endswith("right") else 0
+                y0 = h / 2 if quarter.startswith("bottom") else 0
+                ax.add_patch(plt.Rectangle((x0, y0), w / 2, h / 2, color="tab:red", alpha=0.25, lw=0))
+                ax.text(x0 + w / 4, y0 + h / 4, "no corners", ha="center", va="center", color="tab:red")
+        for view, pose in zip(views, pose_of, strict=True):
+            xy = view.rs_xy if sensor == "RS camera" else view.event_xy
+            ax.plot(xy[:, 0], xy[:, 1], ".", ms=2, color=colours(pose % 10))
+        ax.axvline(w / 2, color="k", lw=0.5)
+        ax.axhline(h / 2, color="k", lw=0.5)
+        ax.set(xlim=(0, w), ylim=(h, 0), aspect="equal", xlabel="x (px)", ylabel="y (px)",
+               title=f"{sensor}: {coverage['covered_pct']:.0f}% of a {len(coverage['grid'])}x"
+                     f"{len(coverage['grid'])} grid has corners")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _pose_of_views(quality, views) -> list[int]:
+    """Each view's pose index (poses are runs of consecutive views: `calib.quality`)."""
+    out = []
+    for pose in quality.poses:
+        out += [pose.index] * pose.views
+    return out[:len(views)] + [0] * (len(views) - len(out))
+
+
+def plot_poses(quality, path: str | os.PathLike) -> None:
+    """Transfer error per pose: the one to redo stands out."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(7, 3))
+    rms = [p.rms_px for p in quality.poses]
+    labels = [f"{p.index + 1}\n{p.where}" for p in quality.poses]
+    ax.bar(range(len(rms)), rms, color="tab:blue")
+    ax.set_xticks(range(len(rms)), labels, fontsize=7)
+    ax.set(ylabel="RMS transfer (px)", title="homography transfer error per pose")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def plot_sync(result, path: str | os.PathLike) -> None:

@@ -142,7 +142,7 @@ def sync_from_triggers(frame_start_ns: np.ndarray, frame_ids: np.ndarray, trigge
                       residual_rms_us=float(np.sqrt(np.mean(residual**2))) if len(residual) else 0.0,
                       unpaired_frames=[int(i) for i in frame_ids[~paired]],
                       unpaired_triggers=int((match < 0).sum()), exposure_active_us=high,
-                      residuals_us=residual.tolist())
+                      residuals_us=residual.tolist(), residual_times_us=rising[match >= 0].tolist())
 
 
 def sync_from_host_clock(frames: list, packet_host_us: np.ndarray, packet_end_us: np.ndarray) -> SyncResult | None:

@@ -209,6 +209,9 @@ def _calibration_section(calibration: dict, calibration_path: Path, correction: 
     if h is not None:
         rows.append(("homography event -> RS", " / ".join(" ".join(f"{v:+.5g}" for v in row) for row in h)))
     rows.append(("clock used for this session", _clock_text(correction.get("clock") or {})))
+    quality = calibration.get("quality")
+    if isinstance(quality, dict) and quality.get("verdict"):
+        rows.append(("calibration session's quality", quality["verdict"]))
     parts = ["<h2>Calibration</h2>", _table(rows)]
     residuals = calibration.get("residuals") or {}
     if residuals:

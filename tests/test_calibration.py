@@ -186,6 +186,12 @@ def test_calibrate_all_end_to_end(calibration_session, tmp_path, capsys):
         assert out.with_suffix(f".{name}.png").stat().st_size > 1000
     printed = capsys.readouterr().out
     assert "sync (triggers)" in printed and "line time" in printed and "homography" in printed
+    # The demo's six poses cover the field: the quality report says so, in the file and on its page.
+    assert "quality: complete: board corners in every quarter of both sensors, 6 poses" in printed
+    assert data["quality"]["complete"] and data["quality"]["redo"] == []
+    assert all(n > 0 for c in data["quality"]["coverage"].values() for n in c["quarters"].values())
+    page = out.with_suffix(".quality.html").read_text()
+    assert "Good." in page and "calib.coverage.png" in page and "http" not in page
 
 
 def _import_capture(path, tmp_path, *, until_tau_s: float | None = None, clock: ClockModel | None = None):
@@ -527,3 +533,22 @@ def test_a_calibration_from_a_salvaged_session_says_it_is_incomplete(calibration
     printed = capsys.readouterr().out
     assert f"warning: {fixed.name} is incomplete (recovered from {damaged}, 1 damaged ranges: lost /events" in printed
     assert json.loads(out.read_text())["sources"]["session"].startswith("INCOMPLETE: recovered from")
+
+
+@pytest.mark.slow
+def test_a_session_that_leaves_a_quarter_uncovered_is_told_where_to_add_a_pose(tmp_path, capsys):
+    """The board never reaches the RS camera's lower-left quarter (nor, through the mirror, the event
+    sensor's lower-right): the calibration still works, and its quality report says what to redo."""
+    from rig.demo import CALIBRATION_RIG, CALIBRATION_SECONDS
+
+    config = dataclasses.replace(CALIBRATION_RIG, scene=SceneConfig(name="calibration", board_avoids="bottom-left"))
+    path, out = tmp_path / "cal.mcap", tmp_path / "calib.json"
+    simulate_session(path, config, CALIBRATION_SECONDS, truth_per_frame=0)
+    assert main(["calibrate", "all", str(path), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "no board corners in the bottom-left quarter of the RS camera: add a pose there" in printed
+    quality = json.loads(out.read_text())["quality"]
+    assert not quality["complete"] and quality["coverage"]["RS camera"]["quarters"]["bottom-left"] == 0
+    assert [line for line in quality["redo"] if "RS camera" in line] == [
+        "no board corners in the bottom-left quarter of the RS camera: add a pose there"]
+    assert "Redo before you rely on it" in out.with_suffix(".quality.html").read_text()

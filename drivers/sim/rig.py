@@ -42,6 +42,9 @@ class SceneConfig:
     # How long the monitor showing the board takes to refresh top to bottom (0: all at once). A 60 Hz
     # LCD takes most of its 16.7 ms frame, so a blink reaches the board's rows at different times.
     monitor_scan_s: float = 0.0
+    # A calibration session whose board poses all stay out of this quarter of the RS field ("top-left", ...):
+    # what a user who forgot part of the view records (for the calibration quality report). "" covers it all.
+    board_avoids: str = ""
 
     def __post_init__(self) -> None:
         from drivers.sim.scenes import MONITOR_SCENES, SCENES
@@ -51,6 +54,11 @@ class SceneConfig:
             raise ValueError(f"unknown scene {self.name!r}; known: {', '.join(SCENES)}")
         if not is_texture(self.texture):
             raise ValueError(f"unknown texture {self.texture!r}; known: {', '.join(TEXTURES)}")
+        from drivers.sim.scenes import QUARTERS
+
+        if self.board_avoids and (self.name != "calibration" or self.board_avoids not in QUARTERS):
+            raise ValueError(f"board_avoids is one of {', '.join(QUARTERS)} for the calibration scene, not "
+                             f"{self.board_avoids!r} for {self.name!r}")
         if self.monitor_scan_s and self.name not in MONITOR_SCENES:
             raise ValueError(f"monitor_scan_s is for the scenes with a monitor ({', '.join(MONITOR_SCENES)}), "
                              f"not {self.name!r}")
@@ -148,7 +156,7 @@ class SimRig:
         sc = self.config.scene
         self.scene = scene or make_scene(sc.name, (rs.width, rs.height), seed=self.config.seed, speed=sc.speed,
                                          texture=sc.texture, color=sc.color, blink_hz=sc.blink_hz, led_hz=sc.led_hz,
-                                         monitor_scan_s=sc.monitor_scan_s)
+                                         monitor_scan_s=sc.monitor_scan_s, board_avoids=sc.board_avoids)
         self.event_from_rs = beam_splitter_homography(self.config.events, (rs.width, rs.height))
         self.rs_from_event = np.linalg.inv(self.event_from_rs)
 

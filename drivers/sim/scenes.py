@@ -58,6 +58,7 @@ class _Request:
     led_hz: float
     board: dict
     monitor_scan_s: float
+    board_avoids: str
     rng: np.random.Generator  # one stream per scene, drawn from in the builder's order
 
     @property
@@ -76,7 +77,7 @@ Built = tuple[tuple, dict]
 
 def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float = 600.0, texture: str = "dead_leaves",
                color: bool = False, blink_hz: float = 4.0, led_hz: float = 200.0,
-               board: dict | None = None, monitor_scan_s: float = 0.0) -> Scene:
+               board: dict | None = None, monitor_scan_s: float = 0.0, board_avoids: str = "") -> Scene:
     """Build a named scene for an RS image of `size` = (width, height).
 
     Args:
@@ -85,6 +86,7 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
         blink_hz: board blink rate (charuco); led_hz: LED square-wave rate (led).
         board: ChArUco options for `textures.charuco_board_image` (squares, dictionary, marker_ratio).
         monitor_scan_s: the board's monitor refreshes top to bottom in this long (charuco, calibration).
+        board_avoids: calibration only: every board pose stays out of this quarter of the field (`QUARTERS`).
 
     Raises:
         ValueError: unknown scene or texture.
@@ -94,12 +96,14 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
     if not is_texture(texture):
         raise ValueError(f"make_scene: unknown texture {texture!r}; known: {', '.join(TEXTURES)}")
     request = _Request(size, seed, speed, texture, color, blink_hz, led_hz, board or {}, monitor_scan_s,
-                       np.random.default_rng(seed))
+                       board_avoids, np.random.default_rng(seed))
     layers, extra = _BUILDERS[name](request)
     params = dict(seed=seed, speed=speed, texture=texture, color=color)
     params.update(extra)
     if monitor_scan_s and name in MONITOR_SCENES:
         params["monitor_scan_s"] = monitor_scan_s
+    if board_avoids:
+        params["board_avoids"] = board_avoids
     return Scene(size=size, layers=layers, name=name, params=params)
 
 
@@ -172,7 +176,7 @@ def _calibration(r: _Request) -> Built:
     blink = IrregularBlink(hz=r.blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE, seed=r.seed,
                            duration_s=CALIBRATION_BOARD_S + 1)
     board_layers, poses = _charuco_layers(r.size, r.rng, r.board, Gate(blink, 0.0, CALIBRATION_BOARD_S),
-                                          cover_field=True, scan_s=r.monitor_scan_s)
+                                          cover_field=True, scan_s=r.monitor_scan_s, avoid=r.board_avoids)
     # The LED runs on its own oscillator, not the camera's, set off `led_hz` so that its period and
     # the frame period are far from any simple ratio: at 20 fps each frame finds the LED 0.618 (the
     # golden ratio) of a period further on, so its edges sweep every row within a few frames, both
@@ -213,8 +217,8 @@ CALIBRATION_BOARD_S = 6.0  # the calibration scene shows the board this long, th
 _LED_OSCILLATOR_OFFSET = (np.sqrt(5.0) - 1.0) / 20.0  # 200 Hz -> 212.36 Hz: 10.618 periods a frame at 20 fps
 
 
-def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False,
-                    scan_s: float = 0.0) -> tuple[tuple[TextureLayer, ...], list]:
+def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False, scan_s: float = 0.0,
+                    avoid: str = "") -> tuple[tuple[TextureLayer, ...], list]:
     """A monitor in six 1 s poses whose board whites alternate with the monitor's (unchanging) black.
 
     With `scan_s`, the monitor refreshes top to bottom over that time (`motion.Scanned`): a blink
@@ -222,7 +226,8 @@ def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False,
 
     With `cover_field`, the poses go to the cells of a 3x2 grid over the field (in random order, a
     little off each cell's extreme), as a calibration guide would have a person do: the corners of
-    the frame are then measured, not extrapolated.
+    the frame are then measured, not extrapolated. With `avoid` (a quarter's name), smaller boards go two
+    to each of the other three quarters and none reaches into that one.
     """
     w, h = size
     center = ((w - 1) / 2, (h - 1) / 2)
@@ -230,6 +235,8 @@ def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False,
     fit = 0.8 * h / board_img.shape[0]  # board height is 80% of the frame at scale 1
     poses = []
     cells = rng.permutation([(cx, cy) for cy in (-1, 1) for cx in (-1, 0, 1)]) if cover_field else None
+    if avoid:
+        return _quarter_poses(size, rng, board_img, blink, scan_s, avoid)
     for k in range(6):
         # Covering the field, boards are large and only a little tilted: every pose gives most corners.
         lean, (low, high) = (2.5e-4, (0.68, 0.82)) if cover_field else (4e-4, (0.55, 0.8))
@@ -246,6 +253,34 @@ def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False,
         to_origin = np.array([[1, 0, -(board_img.shape[1] - 1) / 2], [0, 1, -(board_img.shape[0] - 1) / 2],
                               [0, 0, 1]])
         poses.append(shift @ rot @ tilt @ to_origin)
+    return _monitor_layers(size, board_img, poses, blink, scan_s)
+
+
+QUARTERS = {"top-left": (-1, -1), "top-right": (1, -1), "bottom-left": (-1, 1), "bottom-right": (1, 1)}
+
+
+def _quarter_poses(size, rng, board_img, blink, scan_s, avoid: str) -> tuple[tuple[TextureLayer, ...], list]:
+    """Six poses, two in each quarter but `avoid`, each board small enough to stay inside its quarter."""
+    w, h = size
+    fit = 0.8 * h / board_img.shape[0]
+    quarters = [sign for name, sign in QUARTERS.items() if name != avoid]
+    poses = []
+    for k in range(6):
+        angle, scale = rng.uniform(-0.08, 0.08), fit * rng.uniform(0.54, 0.6)
+        c, s = scale * np.cos(angle), scale * np.sin(angle)
+        rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        sx, sy = quarters[k % 3]
+        shift = np.array([[1, 0, (w - 1) / 2 + sx * w / 4 * rng.uniform(0.95, 1.05)],
+                          [0, 1, (h - 1) / 2 + sy * h / 4 * rng.uniform(0.95, 1.05)], [0, 0, 1]])
+        to_origin = np.array([[1, 0, -(board_img.shape[1] - 1) / 2], [0, 1, -(board_img.shape[0] - 1) / 2],
+                              [0, 0, 1]])
+        poses.append(shift @ rot @ to_origin)
+    return _monitor_layers(size, board_img, poses, blink, scan_s)
+
+
+def _monitor_layers(size, board_img, poses, blink, scan_s) -> tuple[tuple[TextureLayer, ...], list]:
+    """The wall, the monitor's black screen and its blinking whites, moved through `poses` (1 s each)."""
+    w, h = size
     whites = cv2.GaussianBlur(board_img, (0, 0), _OPTICAL_BLUR_SIGMA)
     motion = PoseSequence(tuple(poses), hold_s=1.0)
     screen = np.full(board_img.shape, _MONITOR_BLACK, np.float32)

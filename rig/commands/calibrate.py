@@ -5,8 +5,11 @@
   rig calibrate line-time SESSION --out calib.json
   rig calibrate homography SESSION --out calib.json
   rig calibrate all SESSION --out calib.json
+  rig calibrate target --out target.html   (the board blinking on a monitor, with pose prompts)
 
-Each step prints its residuals and saves a plot beside the calibration file (calib.sync.png, ...).
+Each step prints its residuals and saves a plot beside the calibration file (calib.sync.png, ...), and
+a quality page (calib.quality.html: coverage of each sensor, error per pose, sync over time, and what
+to redo); the calibration file holds the same verdict under "quality".
 Every step is `calib.calibrate.calibrate_rig` (the steps need each other), recording only its part;
 the last line says where each part came from.
 """
@@ -88,6 +91,7 @@ def run_target(args: argparse.Namespace) -> int:
 
 def run_step(args: argparse.Namespace) -> int:
     require_file(args.session, "session file")
+    args.out.parent.mkdir(parents=True, exist_ok=True)  # before the work: a folder that cannot be made says so now
     from calib import calibrate as cal
     from calib.homography import BoardSpec
     from rig import progress
@@ -119,12 +123,17 @@ def run_step(args: argparse.Namespace) -> int:
     kept = cal.RigCalibration(sync=sync if "sync" in parts else None,
                               line=line if "line_time" in parts else None,
                               homography=homography if "homography" in parts else None,
-                              sources={k: v for k, v in result.sources.items() if k in parts or k == "session"})
+                              sources={k: v for k, v in result.sources.items() if k in parts or k == "session"},
+                              board_views=result.board_views, quality=result.quality)
+    page = None
     if not args.no_plots:
         from calib import plots
+        from rig.calibration_report import write_quality_page
 
         plots.plot_calibration(kept, data.rs_size, args.out)
+        page = write_quality_page(args.out, result.quality)
     kept.save(args.out, data)
+    print(f"quality: {result.quality.verdict}" + (f" (see {page})" if page else ""))
     print(f"wrote {args.out}; " + "; ".join(f"session {source}" if part == "session" else
                                           f"{part.replace('_', ' ')} from {source}"
                                           for part, source in kept.sources.items()))
