@@ -9,7 +9,8 @@ whose queue is still full drops the item, and the drop is counted (and stored in
 simulated or replayed source, which has no sensor to overrun, waits instead. A source that fails or
 stalls ends or pauses only its own stream: the gap is recorded and the other stream goes on. A disk
 error stops the recording, and the file is closed as far as it can be (what was written stays
-recoverable with `rig recover`).
+recoverable with `rig recover`). A live view (`view`, rig/live_view.py) is handed each item once it is
+written and samples and drops on its own side: the writer thread never waits on it.
 """
 
 from __future__ import annotations
@@ -198,7 +199,7 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
            duration_s: float | None = None, truth: Iterator[tuple[np.ndarray, int, int]] | None = None,
            stop: threading.Event | None = None, progress: Callable[[RecordingStatus], None] | None = None,
            markers: Callable[[str], int | tuple[int, int] | None] | None = None, frame_queue: int = 80,
-           packet_queue: int = 2000) -> RecordingResult:
+           packet_queue: int = 2000, view: Callable[[object], None] | None = None) -> RecordingResult:
     """Record until the sources end, `duration_s` of wall time passes, or `stop` is set.
 
     Args:
@@ -213,6 +214,9 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
         frame_queue, packet_queue: items each camera may have waiting before a live camera drops:
             4 s of the worst-case rig (2880x1860 Bayer8 at 20 fps: 430 MB; EVT3 at 50 Mev/s in 2 ms
             packets: 520 MB), to ride out a busy host while cheaper compression catches up.
+        view: a live view (`rig.live_view.LiveView.offer`): the writer thread calls it with each item
+            (RSFrame, EventPacket, truth tuple) just after writing it, so it must return at once (O(1),
+            never waiting: sample and drop on its own side); the queues and drops above never see it.
     """
     stop = stop or threading.Event()
     streams = _streams(frames, events, truth, frame_queue, packet_queue)
@@ -232,7 +236,7 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
         if markers:
             _mark(writer, markers, "start", marks)
         while True:
-            wrote, truths = _write_ready(writer, streams, merge)
+            wrote, truths = _write_ready(writer, streams, merge, view)
             truth_count += truths
             now = time.monotonic()
             elapsed = now - start
@@ -264,14 +268,21 @@ def record(writer: SessionWriter, frames: FrameSource | None, events: EventSourc
     return result
 
 
-def _write_ready(writer: SessionWriter, streams: list[_Stream], merge: _TimeOrderedMerge | None) -> tuple[bool, int]:
-    """Write what the cameras have ready; returns whether anything was written, and how many truth images."""
+def _write_ready(writer: SessionWriter, streams: list[_Stream], merge: _TimeOrderedMerge | None,
+                 view: Callable[[object], None] | None = None) -> tuple[bool, int]:
+    """Write what the cameras have ready, handing each written item to `view`; returns whether anything was
+    written, and how many truth images."""
     if merge is not None:
         # Replayed and simulated sources: write in host-time order, as live cameras would arrive,
         # so frames and events share chunks and one damaged chunk costs a slice of time rather
         # than most of one stream.
         picked = merge.next_item()
-        return (False, 0) if picked is None else (True, _write(writer, *picked))
+        if picked is None:
+            return False, 0
+        truths = _write(writer, *picked)
+        if view is not None:
+            view(picked[1])
+        return True, truths
     wrote, truths = False, 0
     for s in streams:
         try:
@@ -280,6 +291,8 @@ def _write_ready(writer: SessionWriter, streams: list[_Stream], merge: _TimeOrde
             continue
         wrote = True
         truths += _write(writer, s, item)
+        if view is not None:
+            view(item)
     return wrote, truths
 
 

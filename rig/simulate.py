@@ -42,8 +42,9 @@ def truth_images(rig: SimRig, duration_s: float, per_frame: int) -> Iterator[tup
 def simulate_session(out: str | os.PathLike, config: SimConfig, duration_s: float, *, compression: str = "zstd",
                      chunk_bytes: int = DEFAULT_CHUNK_BYTES, truth_per_frame: int = 1,
                      stop: threading.Event | None = None,
-                     progress: Callable[[str], None] | None = None) -> RecordingResult:
-    """Simulate `duration_s` of the rig into a session file at `out`."""
+                     progress: Callable[[str], None] | None = None,
+                     view: Callable[[object], None] | None = None) -> RecordingResult:
+    """Simulate `duration_s` of the rig into a session file at `out`; `view`: as `rig.recorder.record`'s."""
     rig = SimRig(config)
     frames, events = SimFrameSource(rig, duration_s), SimEventSource(rig, duration_s)
     writer = SessionWriter(out, compression=compression, chunk_bytes=chunk_bytes)
@@ -57,4 +58,4 @@ def simulate_session(out: str | os.PathLike, config: SimConfig, duration_s: floa
     for marker in rig.sync_box_markers(duration_s):
         writer.write_marker(marker["label"], marker["host_time_ns"], marker["rs_time_ns"])
     with frames, events:
-        return record(writer, frames, events, truth=truth, stop=stop, progress=progress)
+        return record(writer, frames, events, truth=truth, stop=stop, progress=progress, view=view)

@@ -23,7 +23,12 @@ __all__ = ["DEFAULT_PORT", "ViewerTarget", "viewer_target"]
 
 DEFAULT_PORT = 9876  # rerun's own default
 _START_S = 20.0  # how long a viewer started here may take to listen
-_INSTEAD = "write a recording with --rrd FILE and open it with `rerun FILE` where there is a screen"
+# How a command names the two alternatives in its advice (`rig record --view` spells them its own way).
+RRD_OPTION, CONNECT_OPTION = "--rrd FILE", "--connect HOST:PORT"
+
+
+def _instead(rrd_option: str = RRD_OPTION) -> str:
+    return f"write a recording with {rrd_option} and open it with `rerun FILE` where there is a screen"
 
 
 @dataclass
@@ -33,6 +38,7 @@ class ViewerTarget:
     rrd: Path | None = None
     url: str | None = None
     executable: str | None = None
+    rrd_option: str = RRD_OPTION  # named in the advice of the errors that come after the target was chosen
     process: subprocess.Popen | None = field(default=None, repr=False)  # the viewer started here, if any
 
     def describe(self) -> str:
@@ -48,7 +54,7 @@ class ViewerTarget:
             rec.connect_grpc(self.url, default_blueprint=layout)
             return
         if not _listening("127.0.0.1", DEFAULT_PORT):  # a viewer already open here is reused, as rerun does
-            self.process = _start_viewer(self.executable)
+            self.process = _start_viewer(self.executable, _instead(self.rrd_option))
         rec.connect_grpc(default_blueprint=layout)  # rerun's own default URL: 127.0.0.1 at DEFAULT_PORT
 
     def finish(self, rec) -> None:
@@ -59,18 +65,21 @@ class ViewerTarget:
             if self.process is not None and self.process.poll() is not None:
                 raise RigError(f"the rerun viewer started here exited (exit {self.process.returncode}) before it "
                                "showed anything: it could not open its window (a display it can use, and a "
-                               f"GPU or driver with what it needs?); {_INSTEAD}") from None
-            raise RigError(f"lost the rerun viewer ({_first_line(error)}); {_INSTEAD}") from None
+                               f"GPU or driver with what it needs?); {_instead(self.rrd_option)}") from None
+            raise RigError(f"lost the rerun viewer ({_first_line(error)}); {_instead(self.rrd_option)}") from None
         finally:
             rec.disconnect()
 
 
-def viewer_target(rrd: str | os.PathLike | None = None, connect: str | None = None) -> ViewerTarget:
+def viewer_target(rrd: str | os.PathLike | None = None, connect: str | None = None, *,
+                  rrd_option: str = RRD_OPTION, connect_option: str = CONNECT_OPTION) -> ViewerTarget:
     """The target for `--rrd FILE` / `--connect ADDRESS` / neither (spawn), checked now.
 
     Raises:
-        RigError: no display or no viewer executable to spawn, or nothing listening at ADDRESS.
+        RigError: no display or no viewer executable to spawn, or nothing listening at ADDRESS; its advice
+            names the alternatives as `rrd_option` and `connect_option` (the calling command's options).
     """
+    instead = _instead(rrd_option)
     if rrd is not None:
         parent = Path(rrd).resolve().parent
         if not parent.is_dir():
@@ -78,18 +87,18 @@ def viewer_target(rrd: str | os.PathLike | None = None, connect: str | None = No
         return ViewerTarget(rrd=Path(rrd))
     if connect is not None:
         host, port, url = _parse_address(connect)
-        _require_listening(host, port, connect)
+        _require_listening(host, port, connect, instead)
         _quiet_rerun()
-        return ViewerTarget(url=url)
+        return ViewerTarget(url=url, rrd_option=rrd_option)
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise RigError("no display to open the rerun viewer on (DISPLAY and WAYLAND_DISPLAY are unset); "
-                       f"{_INSTEAD}, or give --connect HOST:PORT of a viewer running elsewhere")
+                       f"{instead}, or give {connect_option} of a viewer running elsewhere")
     executable = _viewer_executable()
     if executable is None:
         raise RigError("no rerun viewer executable (`rerun`, installed with rerun-sdk) next to this Python or on "
-                       f"PATH; reinstall rerun-sdk, or {_INSTEAD}")
+                       f"PATH; reinstall rerun-sdk, or {instead}")
     _quiet_rerun()
-    return ViewerTarget(executable=executable)
+    return ViewerTarget(executable=executable, rrd_option=rrd_option)
 
 
 def _quiet_rerun() -> None:
@@ -127,12 +136,12 @@ def _listening(host: str, port: int) -> bool:
         return False
 
 
-def _require_listening(host: str, port: int, address: str) -> None:
+def _require_listening(host: str, port: int, address: str, instead: str) -> None:
     if not _listening(host, port):
-        raise RigError(f"cannot reach a rerun viewer at {address}; start one there with `rerun`, or {_INSTEAD}")
+        raise RigError(f"cannot reach a rerun viewer at {address}; start one there with `rerun`, or {instead}")
 
 
-def _start_viewer(executable: str) -> subprocess.Popen:
+def _start_viewer(executable: str, instead: str) -> subprocess.Popen:
     """Start the viewer as rerun's own spawn does, but quiet, and wait until it listens or exits.
 
     Its log lines would bury our one-line error, and a viewer that cannot open a window exits at once.
@@ -143,17 +152,17 @@ def _start_viewer(executable: str) -> subprocess.Popen:
                                    stderr=subprocess.DEVNULL, start_new_session=True,  # outlives `rig view`
                                    env={**os.environ, "RERUN_APP_ONLY": "true"})
     except OSError as error:
-        raise RigError(f"cannot start the rerun viewer {executable} ({error.strerror}); {_INSTEAD}") from None
+        raise RigError(f"cannot start the rerun viewer {executable} ({error.strerror}); {instead}") from None
     deadline = time.monotonic() + _START_S
     while not _listening("127.0.0.1", DEFAULT_PORT):
         if process.poll() is not None:
             display = os.environ.get("WAYLAND_DISPLAY") or os.environ.get("DISPLAY")
             raise RigError(f"the rerun viewer exited at once (exit {process.returncode}): can it open a window on "
-                           f"display {display!r}? {_INSTEAD[0].upper()}{_INSTEAD[1:]}")
+                           f"display {display!r}? {instead[0].upper()}{instead[1:]}")
         if time.monotonic() > deadline:
             process.terminate()
             raise RigError(f"the rerun viewer did not listen on port {DEFAULT_PORT} within {_START_S:.0f} s; "
-                           f"{_INSTEAD}")
+                           f"{instead}")
         time.sleep(0.1)
     return process
 

@@ -23,7 +23,9 @@ FILE_FREE = (("calibrate", "board"), ("devices",))
 
 
 def _blocks(language: str) -> list[str]:
-    return re.findall(rf"^```{language}\n(.*?)^```", README, re.S | re.M)
+    """The fenced blocks of `language`, list-indented ones too, without their indent."""
+    blocks = re.findall(rf"^( *)```{language}\n(.*?)^ *```", README, re.S | re.M)
+    return ["".join(line[len(indent):] for line in block.splitlines(keepends=True)) for indent, block in blocks]
 
 
 def _sh_commands() -> list[list[str]]:

@@ -164,6 +164,11 @@ def _add_output_options(p: argparse.ArgumentParser) -> None:
                    help="chunk compression (default zstd)")
     p.add_argument("--truth-per-frame", type=int, default=1,
                    help="simulated sessions: GS truth images stored per RS frame (default 1)")
+    # const: rig.live_view.SPAWN, spelled out so that parsing imports nothing heavy.
+    p.add_argument("--view", nargs="?", const="spawn", metavar="TARGET",
+                   help="live view in rerun while recording, which never slows the recording: a viewer spawned "
+                        "here (no TARGET), one running at HOST:PORT or rerun+http://HOST:PORT/proxy, or a FILE.rrd "
+                        "(headless machines)")
 
 
 class _RecordingBar:
@@ -184,34 +189,76 @@ class _RecordingBar:
 
     def close(self, result=None) -> None:
         if result is not None:  # the final figures, also for a recording shorter than one status period
-            from rig.recorder import RecordingStatus
-
-            self.bar.set_postfix_str(RecordingStatus(
-                elapsed_s=result.wall_s, frames=result.frames.items, events=result.events.events,
-                drops=(result.frames.dropped, result.events.dropped)).postfix(), refresh=False)
+            self.bar.set_postfix_str(_final_status(result).postfix(), refresh=False)
             if not self.live:
                 self.bar.update(result.frames.items - self.bar.n)
         self.bar.close()
 
 
-def _finish(result) -> int:
+def _final_status(result):
+    from rig.recorder import RecordingStatus
+
+    return RecordingStatus(elapsed_s=result.wall_s, frames=result.frames.items, events=result.events.events,
+                           drops=(result.frames.dropped, result.events.dropped))
+
+
+def _finish(result, view=None) -> int:
     print(result.summary())
+    if view is not None:
+        print(view.summary())
     return 1 if result.stopped_by == "disk" else 0
+
+
+def _view_target(args: argparse.Namespace):
+    """--view's target, checked before anything is opened or written (None: no live view)."""
+    if args.view is None:
+        return None
+    from rig.live_view import live_view_target
+
+    return live_view_target(args.view)
+
+
+def _start_view(target, out: Path):
+    if target is None:
+        return None
+    from rig.live_view import LiveView
+
+    return LiveView(target, name=out.stem).start()
+
+
+def _with_view(bar, view):
+    """The progress callback: the bar, and the live view's drop series."""
+    if view is None:
+        return bar
+
+    def both(status) -> None:
+        bar(status)
+        view.status(status)
+    return both
+
+
+def _close_view(view, result) -> None:
+    if view is not None:
+        view.close(_final_status(result) if result is not None else None)
 
 
 def run_simulate(args: argparse.Namespace) -> int:
     from drivers.sim import SimRig
     from rig.simulate import simulate_session
 
+    target = _view_target(args)  # no display or viewer: one line, before anything is written
     config = sim_config_from_args(args)
     bar = _RecordingBar(live=False, duration_s=args.duration, frames=SimRig(config).frame_count(args.duration))
+    view = _start_view(target, args.out)
     result = None
     try:
         result = simulate_session(args.out, config, args.duration, compression=args.compression,
-                                  truth_per_frame=args.truth_per_frame, progress=bar)
+                                  truth_per_frame=args.truth_per_frame, progress=_with_view(bar, view),
+                                  view=view.offer if view else None)
     finally:
         bar.close(result)
-    return _finish(result)
+        _close_view(view, result)
+    return _finish(result, view)
 
 
 def _open_backend(spec: str, role: Role, args: argparse.Namespace, context: OpenContext):
@@ -236,14 +283,21 @@ def run_record(args: argparse.Namespace) -> int:
     from rig.recorder import record
     from rig.simulate import device_metadata, truth_images
 
+    target = _view_target(args)  # no display or viewer: one line, before any camera is opened
     context = OpenContext(duration_s=args.duration)
     frames = _open_backend(args.rs, Role.RS, args, context)
     events = _open_backend(args.ev, Role.EVENTS, args, context)
     rig = context.shared.get("sim_rig")
     simulated = args.rs == "sim" and args.ev == "sim"
     box = _sync_box(args)  # before any file is created: an absent box is an error, not an empty session
+    view = None
     with frames, events:  # open first: live backends learn their model, serial and size on opening
-        writer = SessionWriter(args.out, compression=args.compression)
+        view = _start_view(target, args.out)  # a viewer spawned here that cannot open a window: before any file
+        try:
+            writer = SessionWriter(args.out, compression=args.compression)
+        except OSError:
+            _close_view(view, None)
+            raise
         rig_record = {"kind": "simulated" if simulated else "recorded", "rs_backend": args.rs,
                       "ev_backend": args.ev}
         if rig is not None:
@@ -262,12 +316,14 @@ def run_record(args: argparse.Namespace) -> int:
         result = None
         try:  # the recorder stores the box's markers in the session (/sync/markers)
             result = record(writer, frames, events, duration_s=args.duration if live else None, truth=truth,
-                            progress=bar, markers=box.marker(frames) if box else None)
+                            progress=_with_view(bar, view), markers=box.marker(frames) if box else None,
+                            view=view.offer if view else None)
         finally:
             bar.close(result)
+            _close_view(view, result)
             if box:
                 box.close()
         if result.markers:
             print("sync box markers (host ns, RS camera ns): " + ", ".join(
                 f"{m['label']} {m['host_time_ns']} {m['rs_time_ns'] or 'not stamped'}" for m in result.markers))
-    return _finish(result)
+    return _finish(result, view)
