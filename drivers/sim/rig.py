@@ -45,6 +45,8 @@ class SceneConfig:
     # A calibration session whose board poses all stay out of this quarter of the RS field ("top-left", ...):
     # what a user who forgot part of the view records (for the calibration quality report). "" covers it all.
     board_avoids: str = ""
+    # How long the board is held still in each of its six poses (charuco, calibration: 0.5 to 2 s by hand).
+    pose_s: float = 1.0
 
     def __post_init__(self) -> None:
         from drivers.sim.scenes import MONITOR_SCENES, SCENES
@@ -59,6 +61,9 @@ class SceneConfig:
         if self.board_avoids and (self.name != "calibration" or self.board_avoids not in QUARTERS):
             raise ValueError(f"board_avoids is one of {', '.join(QUARTERS)} for the calibration scene, not "
                              f"{self.board_avoids!r} for {self.name!r}")
+        if self.pose_s != 1.0 and self.name not in MONITOR_SCENES:
+            raise ValueError(f"pose_s is for the scenes with a monitor ({', '.join(MONITOR_SCENES)}), "
+                             f"not {self.name!r}")
         if self.monitor_scan_s and self.name not in MONITOR_SCENES:
             raise ValueError(f"monitor_scan_s is for the scenes with a monitor ({', '.join(MONITOR_SCENES)}), "
                              f"not {self.name!r}")
@@ -103,7 +108,7 @@ class SimConfig:
 
 
 _POSITIVE = {"width", "height", "fps", "line_time_ns", "exposure_ns", "scale", "packet_us", "dt_min_us", "dt_max_us",
-             "max_step", "speed", "blink_hz", "led_hz", "c_pos", "c_neg"}
+             "max_step", "speed", "blink_hz", "led_hz", "c_pos", "c_neg", "pose_s"}
 _NON_NEGATIVE = {"full_well_e", "read_noise_dn", "blur_samples", "c_sigma", "refractory_us", "background_hz",
                  "jitter_us", "host_latency_ns", "monitor_scan_s"}
 _PROBABILITY = {"drop_trigger_prob", "drop_frame_prob"}
@@ -156,7 +161,8 @@ class SimRig:
         sc = self.config.scene
         self.scene = scene or make_scene(sc.name, (rs.width, rs.height), seed=self.config.seed, speed=sc.speed,
                                          texture=sc.texture, color=sc.color, blink_hz=sc.blink_hz, led_hz=sc.led_hz,
-                                         monitor_scan_s=sc.monitor_scan_s, board_avoids=sc.board_avoids)
+                                         monitor_scan_s=sc.monitor_scan_s, board_avoids=sc.board_avoids,
+                                         pose_s=sc.pose_s)
         self.event_from_rs = beam_splitter_homography(self.config.events, (rs.width, rs.height))
         self.rs_from_event = np.linalg.inv(self.event_from_rs)
 

@@ -59,6 +59,7 @@ class _Request:
     board: dict
     monitor_scan_s: float
     board_avoids: str
+    pose_s: float
     rng: np.random.Generator  # one stream per scene, drawn from in the builder's order
 
     @property
@@ -77,7 +78,8 @@ Built = tuple[tuple, dict]
 
 def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float = 600.0, texture: str = "dead_leaves",
                color: bool = False, blink_hz: float = 4.0, led_hz: float = 200.0,
-               board: dict | None = None, monitor_scan_s: float = 0.0, board_avoids: str = "") -> Scene:
+               board: dict | None = None, monitor_scan_s: float = 0.0, board_avoids: str = "",
+               pose_s: float = 1.0) -> Scene:
     """Build a named scene for an RS image of `size` = (width, height).
 
     Args:
@@ -87,6 +89,7 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
         board: ChArUco options for `textures.charuco_board_image` (squares, dictionary, marker_ratio).
         monitor_scan_s: the board's monitor refreshes top to bottom in this long (charuco, calibration).
         board_avoids: calibration only: every board pose stays out of this quarter of the field (`QUARTERS`).
+        pose_s: charuco, calibration: seconds the board is held in each of its six poses.
 
     Raises:
         ValueError: unknown scene or texture.
@@ -96,7 +99,7 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
     if not is_texture(texture):
         raise ValueError(f"make_scene: unknown texture {texture!r}; known: {', '.join(TEXTURES)}")
     request = _Request(size, seed, speed, texture, color, blink_hz, led_hz, board or {}, monitor_scan_s,
-                       board_avoids, np.random.default_rng(seed))
+                       board_avoids, pose_s, np.random.default_rng(seed))
     layers, extra = _BUILDERS[name](request)
     params = dict(seed=seed, speed=speed, texture=texture, color=color)
     params.update(extra)
@@ -161,8 +164,8 @@ def _city(r: _Request) -> Built:
 
 def _charuco(r: _Request) -> Built:
     layers, poses = _charuco_layers(r.size, r.rng, r.board, Blink(hz=r.blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE),
-                                    scan_s=r.monitor_scan_s)
-    return layers, {"blink_hz": r.blink_hz, "board": r.board, "poses": poses, "hold_s": 1.0}
+                                    scan_s=r.monitor_scan_s, hold_s=r.pose_s)
+    return layers, {"blink_hz": r.blink_hz, "board": r.board, "poses": poses, "hold_s": r.pose_s}
 
 
 def _led(r: _Request) -> Built:
@@ -170,22 +173,24 @@ def _led(r: _Request) -> Built:
 
 
 def _calibration(r: _Request) -> Built:
-    """The board in six poses for 6 s, then the LED, in one session."""
+    """The board in six poses (6 s at the default 1 s a pose), then the LED, in one session."""
+    board_s = 6 * r.pose_s
     # Toggled as a person or a slideshow would, never locked to the frame rate: every blink
     # edge then falls somewhere in the frames, and some inside readouts (light steps to sync on).
     blink = IrregularBlink(hz=r.blink_hz, low=_MONITOR_BLACK / _MONITOR_WHITE, seed=r.seed,
-                           duration_s=CALIBRATION_BOARD_S + 1)
-    board_layers, poses = _charuco_layers(r.size, r.rng, r.board, Gate(blink, 0.0, CALIBRATION_BOARD_S),
-                                          cover_field=True, scan_s=r.monitor_scan_s, avoid=r.board_avoids)
+                           duration_s=board_s + 1)
+    board_layers, poses = _charuco_layers(r.size, r.rng, r.board, Gate(blink, 0.0, board_s),
+                                          cover_field=True, scan_s=r.monitor_scan_s, avoid=r.board_avoids,
+                                          hold_s=r.pose_s)
     # The LED runs on its own oscillator, not the camera's, set off `led_hz` so that its period and
     # the frame period are far from any simple ratio: at 20 fps each frame finds the LED 0.618 (the
     # golden ratio) of a period further on, so its edges sweep every row within a few frames, both
     # polarities. Near a simple ratio (0.13 % off, as before) the edges crept over the same ~90 rows
     # for the whole LED phase, and the line time leaned on them.
     led = _led_layers(r.size, Gate(Blink(hz=r.led_hz * (1 + _LED_OSCILLATOR_OFFSET), low=0.45, high=1.0),
-                                   CALIBRATION_BOARD_S), left=0.02)
-    return (*board_layers, led[1]), {"blink_hz": r.blink_hz, "board": r.board, "poses": poses, "hold_s": 1.0,
-                                     "led_hz": r.led_hz, "led_from_s": CALIBRATION_BOARD_S}
+                                   board_s), left=0.02)
+    return (*board_layers, led[1]), {"blink_hz": r.blink_hz, "board": r.board, "poses": poses, "hold_s": r.pose_s,
+                                     "led_hz": r.led_hz, "led_from_s": board_s}
 
 
 # The catalogue (see the table above): a new scene is one builder and one line here.
@@ -213,13 +218,13 @@ def _city_layers(size, seed, color, speed) -> tuple[TextureLayer, BladeLayer]:
 
 
 _MONITOR_BLACK, _MONITOR_WHITE = 0.05, 0.9
-CALIBRATION_BOARD_S = 6.0  # the calibration scene shows the board this long, then the LED
+CALIBRATION_BOARD_S = 6.0  # the calibration scene shows the board this long (at 1 s a pose), then the LED
 _LED_OSCILLATOR_OFFSET = (np.sqrt(5.0) - 1.0) / 20.0  # 200 Hz -> 212.36 Hz: 10.618 periods a frame at 20 fps
 
 
 def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False, scan_s: float = 0.0,
-                    avoid: str = "") -> tuple[tuple[TextureLayer, ...], list]:
-    """A monitor in six 1 s poses whose board whites alternate with the monitor's (unchanging) black.
+                    avoid: str = "", hold_s: float = 1.0) -> tuple[tuple[TextureLayer, ...], list]:
+    """A monitor in six poses of `hold_s` whose board whites alternate with the monitor's (unchanging) black.
 
     With `scan_s`, the monitor refreshes top to bottom over that time (`motion.Scanned`): a blink
     reaches the board's last rows `scan_s` after its first, as on an LCD.
@@ -236,7 +241,7 @@ def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False, scan_
     poses = []
     cells = rng.permutation([(cx, cy) for cy in (-1, 1) for cx in (-1, 0, 1)]) if cover_field else None
     if avoid:
-        return _quarter_poses(size, rng, board_img, blink, scan_s, avoid)
+        return _quarter_poses(size, rng, board_img, blink, scan_s, avoid, hold_s)
     for k in range(6):
         # Covering the field, boards are large and only a little tilted: every pose gives most corners.
         lean, (low, high) = (2.5e-4, (0.68, 0.82)) if cover_field else (4e-4, (0.55, 0.8))
@@ -253,13 +258,14 @@ def _charuco_layers(size, rng, board, blink, *, cover_field: bool = False, scan_
         to_origin = np.array([[1, 0, -(board_img.shape[1] - 1) / 2], [0, 1, -(board_img.shape[0] - 1) / 2],
                               [0, 0, 1]])
         poses.append(shift @ rot @ tilt @ to_origin)
-    return _monitor_layers(size, board_img, poses, blink, scan_s)
+    return _monitor_layers(size, board_img, poses, blink, scan_s, hold_s)
 
 
 QUARTERS = {"top-left": (-1, -1), "top-right": (1, -1), "bottom-left": (-1, 1), "bottom-right": (1, 1)}
 
 
-def _quarter_poses(size, rng, board_img, blink, scan_s, avoid: str) -> tuple[tuple[TextureLayer, ...], list]:
+def _quarter_poses(size, rng, board_img, blink, scan_s, avoid: str,
+                   hold_s: float) -> tuple[tuple[TextureLayer, ...], list]:
     """Six poses, two in each quarter but `avoid`, each board small enough to stay inside its quarter."""
     w, h = size
     fit = 0.8 * h / board_img.shape[0]
@@ -275,14 +281,14 @@ def _quarter_poses(size, rng, board_img, blink, scan_s, avoid: str) -> tuple[tup
         to_origin = np.array([[1, 0, -(board_img.shape[1] - 1) / 2], [0, 1, -(board_img.shape[0] - 1) / 2],
                               [0, 0, 1]])
         poses.append(shift @ rot @ to_origin)
-    return _monitor_layers(size, board_img, poses, blink, scan_s)
+    return _monitor_layers(size, board_img, poses, blink, scan_s, hold_s)
 
 
-def _monitor_layers(size, board_img, poses, blink, scan_s) -> tuple[tuple[TextureLayer, ...], list]:
-    """The wall, the monitor's black screen and its blinking whites, moved through `poses` (1 s each)."""
+def _monitor_layers(size, board_img, poses, blink, scan_s, hold_s) -> tuple[tuple[TextureLayer, ...], list]:
+    """The wall, the monitor's black screen and its blinking whites, moved through `poses` (`hold_s` each)."""
     w, h = size
     whites = cv2.GaussianBlur(board_img, (0, 0), _OPTICAL_BLUR_SIGMA)
-    motion = PoseSequence(tuple(poses), hold_s=1.0)
+    motion = PoseSequence(tuple(poses), hold_s=hold_s)
     screen = np.full(board_img.shape, _MONITOR_BLACK, np.float32)
     wall = np.full((8, 8), 0.02, np.float32)
     if scan_s > 0:
