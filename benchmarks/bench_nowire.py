@@ -6,7 +6,9 @@ Each rig is drawn from a seeded generator: event-clock drift -60 to +60 ppm, lin
 sensor from 320x240 to 1280x720 (4:3 or 16:9), an RS size up to the LUCID's 2880x1860 and its binned modes
 (`--rs-sizes small`, the default, stops at 1440x930 so a sweep of 30 rigs fits in about half an hour on 2
 cores), an LED of 150 to 400 Hz, an exposure of 100 to 300 us, a monitor that switches at once or scans
-in 16 ms, and board poses held 0.5 to 2 s. Its calibration session (six poses, then 1 s of LED) is
+in 16 ms, and board poses held 0.5 to 2 s. The event lens is chosen as on a real rig, so that the event sensor
+sees all of the RS field and a little more (event px per RS px: 0.85 to 0.98 of the ratio that fits the RS
+frame inside the sensor). Its calibration session (six poses, then 1 s of LED) is
 simulated without the ExposureActive wire, run through `rig calibrate all`, and scored against the
 simulator's truth: the clock error (largest over the session), the drift error, the line time error and
 the homography's RMS transfer error over the RS frame. One line per rig, then the worst case and 90th
@@ -50,7 +52,8 @@ def draw_rig(rng: np.random.Generator, rs_sizes) -> dict:
     return {"seed": int(rng.integers(1, 2**31)), "drift_ppm": round(float(rng.uniform(-60, 60)), 2),
             "line_us": round(line_us, 3), "exposure_us": round(exposure_us, 1), "rs": [int(rs_w), int(rs_h)],
             "events": [int(ev_w), int(ev_h)], "fps": fps, "led_hz": round(float(rng.uniform(150, 400)), 2),
-            "monitor_scan_s": float(rng.choice([0.0, 0.016])), "pose_s": round(float(rng.uniform(0.5, 2.0)), 2)}
+            "monitor_scan_s": float(rng.choice([0.0, 0.016])), "pose_s": round(float(rng.uniform(0.5, 2.0)), 2),
+            "event_scale": round(float(rng.uniform(0.85, 0.98) * min(ev_w / rs_w, ev_h / rs_h)), 4)}
 
 
 def sim_config(rig: dict):
@@ -59,7 +62,8 @@ def sim_config(rig: dict):
     return SimConfig(rs=RSCameraConfig(width=rig["rs"][0], height=rig["rs"][1], fps=rig["fps"],
                                        exposure_ns=round(rig["exposure_us"] * 1000),
                                        line_time_ns=round(rig["line_us"] * 1000)),
-                     events=EventCameraConfig(width=rig["events"][0], height=rig["events"][1]),
+                     events=EventCameraConfig(width=rig["events"][0], height=rig["events"][1],
+                                              scale=rig["event_scale"]),
                      clock=ClockModel(drift_ppm=rig["drift_ppm"]),
                      scene=SceneConfig(name="calibration", led_hz=rig["led_hz"], monitor_scan_s=rig["monitor_scan_s"],
                                        pose_s=rig["pose_s"]),
@@ -100,8 +104,8 @@ def score_rig(rig: dict) -> dict:
 
 def _line(k: int, r: dict) -> str:
     what = (f"rig {k:2d} seed {r['seed']}: {r['rs'][0]}x{r['rs'][1]} @ {r['fps']:g} fps, line {r['line_us']:.2f} us, "
-            f"exp {r['exposure_us']:.0f} us, events {r['events'][0]}x{r['events'][1]}, LED {r['led_hz']:.0f} Hz, "
-            f"scan {r['monitor_scan_s'] * 1e3:.0f} ms, poses {r['pose_s']:.2f} s")
+            f"exp {r['exposure_us']:.0f} us, events {r['events'][0]}x{r['events'][1]} x{r['event_scale']:.2f}, "
+            f"LED {r['led_hz']:.0f} Hz, scan {r['monitor_scan_s'] * 1e3:.0f} ms, poses {r['pose_s']:.2f} s")
     if "error" in r:
         return f"{what}: FAILED ({r['error']})"
     flags = [k for k, limit in TARGETS.items() if r[k] > limit]

@@ -322,7 +322,8 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
     result.sync, result.line = sync, line
     result.sources["sync"] = _sync_source(sync)
     h = result.homography.homography_event_to_rs if result.homography is not None else known_homography
-    result.quality = assess_quality(result.board_views, h, data.rs_size, data.event_size, sync=sync, line=line)
+    result.quality = assess_quality(result.board_views, h, data.rs_size, data.event_size, sync=sync, line=line,
+                                    sync_notes=tuple(w for w in result.warnings if "sync" in w))
     if data.losses:  # in the file's sources and on screen: every part rests on what survived
         result.sources["session"] = f"INCOMPLETE: {data.losses}"
         result.warnings.append(f"{data.path.name} is incomplete ({data.losses}): this calibration rests on "

@@ -78,9 +78,11 @@ class CalibrationQuality:
 
 
 def assess_quality(views: list[BoardView], homography: np.ndarray | None, rs_size: tuple[int, int],
-                   event_size: tuple[int, int], sync=None, line=None) -> CalibrationQuality:
+                   event_size: tuple[int, int], sync=None, line=None,
+                   sync_notes: tuple[str, ...] = ()) -> CalibrationQuality:
     """The session's quality from the board views the homography used, the fitted homography (event -> RS),
-    the sync (`calib.time_sync.SyncResult`) and the line time (`LineTimeResult` or None)."""
+    the sync (`calib.time_sync.SyncResult`), the line time (`LineTimeResult` or None), and why a finer sync
+    was not had (`sync_notes`, the calibration's own warnings about it)."""
     coverage = {"RS camera": _coverage([v.rs_xy for v in views], rs_size),
                 "event sensor": _coverage([v.event_xy for v in views], event_size)}
     quality = CalibrationQuality(coverage=coverage)
@@ -91,7 +93,7 @@ def assess_quality(views: list[BoardView], homography: np.ndarray | None, rs_siz
         quality.redo.append("no board view was seen by both cameras: show the blinking board where both see it")
     if sync is not None:
         quality.sync = _sync_summary(sync)
-        quality.redo += _sync_findings(sync, quality.sync)
+        quality.redo += _sync_findings(sync, quality.sync, sync_notes)
     if line is None or not line.edges_used:  # none, or the camera's own figure from the readout records
         quality.redo.append("no line time was measured: end the session with the blinking LED (100 to 300 us "
                             "exposure)")
@@ -192,11 +194,15 @@ def _sync_summary(sync) -> dict:
     return summary
 
 
-def _sync_findings(sync, summary: dict) -> list[str]:
+_FINE_SYNC = ("triggers", "sync markers", "light steps")  # microseconds; the others are 0.2 ms to tens of ms
+
+
+def _sync_findings(sync, summary: dict, notes: tuple[str, ...]) -> list[str]:
     found = []
-    if summary["method"] == "content":
-        found.append("the clock is from the image content only (a few ms): wire ExposureActive to Trigger In, "
-                     "or record the blinking board and LED, for a clock within microseconds")
+    if summary["method"] not in _FINE_SYNC:
+        why = f" ({'; '.join(notes)})" if notes else ""
+        found.append(f"the clock is from {summary['method']} only, good to 0.2 ms at best, not microseconds{why}: "
+                     "wire ExposureActive to Trigger In, or record the blinking board and LED again")
     if summary["outliers"]:
         worst = next((b for b in summary["by_time"] if b[2] == max(x[2] for x in summary["by_time"])), None)
         when = f", worst {worst[0]:.1f} to {worst[1]:.1f} s into the pairs" if worst else ""

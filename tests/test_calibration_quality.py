@@ -72,3 +72,13 @@ def test_few_poses_an_unmeasured_line_time_and_sync_outliers_are_said():
     assert "only 3 board poses" in text and "no line time was measured" in text
     assert "1 of 61 sync pairs are outliers (up to 40.0 us" in text
     assert not assess_quality([], None, RS, EV).complete
+
+
+def test_a_coarse_clock_is_a_thing_to_redo_with_its_reason():
+    views = [v for k, c in enumerate(CENTRES) for v in _pose(k, c)]
+    sync = SyncResult(scale=1.0, offset_us=0.0, method=SyncMethod.BANDS)
+    q = assess_quality(views, H_EVENT_TO_RS, RS, EV, sync=sync, line=_Line(),
+                       sync_notes=("no light-step sync (too few steps); the clock is from bands only",))
+    assert q.redo == ["the clock is from bands only, good to 0.2 ms at best, not microseconds (no light-step sync "
+                      "(too few steps); the clock is from bands only): wire ExposureActive to Trigger In, or record "
+                      "the blinking board and LED again"]
