@@ -91,6 +91,12 @@ def score_rig(rig: dict) -> dict:
             return {**rig, "error": errors.getvalue().strip().splitlines()[-1][:200], "seconds": 0}
         calibration = load(out)
         data = json.loads(out.read_text())
+    if calibration.homography_event_to_rs is None or calibration.clock is None or not calibration.line_time_us:
+        missing = [name for name, part in (("homography", calibration.homography_event_to_rs),
+                                           ("clock", calibration.clock), ("line time", calibration.line_time_us))
+                   if part is None or (name == "line time" and not part)]
+        return {**rig, "error": f"calibrated without {', '.join(missing)}: "
+                                f"{(data.get('quality') or {}).get('verdict', '')}"[:300], "seconds": 0}
     truth = config.clock.event_to_rs
     t_event = config.clock.ev_us(np.linspace(0.0, seconds, 101))
     clock = float(np.abs(calibration.clock.rs_us(t_event) - truth.rs_us(t_event)).max())
@@ -100,6 +106,14 @@ def score_rig(rig: dict) -> dict:
             "method": data.get("residuals", {}).get("sync", {}).get("method"),
             "verdict": (data.get("quality") or {}).get("verdict", ""),
             "seconds": round(time.perf_counter() - started, 1)}
+
+
+def _score_or_say(rig: dict) -> dict:
+    """A rig that breaks the pipeline is a result too (its error), not the end of the sweep."""
+    try:
+        return score_rig(rig)
+    except Exception as error:  # noqa: BLE001 - reported per rig, with its parameters
+        return {**rig, "error": f"{type(error).__name__}: {error}"[:300], "seconds": 0}
 
 
 def _line(k: int, r: dict) -> str:
@@ -128,7 +142,7 @@ def main() -> None:
     os.environ.setdefault("RIG_QUIET", "1")
     results = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        for k, result in enumerate(pool.map(score_rig, rigs)):
+        for k, result in enumerate(pool.map(_score_or_say, rigs)):
             results.append(result)
             print(_line(k, result), flush=True)
     scored = [r for r in results if "error" not in r]
