@@ -108,6 +108,7 @@ def test_an_interrupted_batch_leaves_closed_readable_outputs(scene, tiny_model_p
         assert reader.get_summary() is not None and sum(1 for _ in reader.iter_messages()) == 2 * 2
 
 
+@pytest.mark.slow
 def test_ray_with_two_workers_gives_the_in_process_pngs(scene, tiny_model_path, tmp_path, capsys):
     # `rig correct A B --ray --workers 2`: a local Ray cluster with two workers, against the same command in-process.
     pytest.importorskip("ray", reason="ray is an optional extra (pip install '.[ray]')")

@@ -99,6 +99,7 @@ def _ids(found) -> set[int]:
     return set() if found is None else set(found.ravel().tolist())
 
 
+@pytest.mark.slow
 @pytest.mark.browser
 def test_lit_page_shows_the_whole_board(runs):
     """A screenshot while lit, prompt and all, decodes as the board: every ChArUco corner and marker id."""
@@ -109,6 +110,7 @@ def test_lit_page_shows_the_whole_board(runs):
     assert "hold still" in runs["lit_prompt"]
 
 
+@pytest.mark.slow
 @pytest.mark.browser
 def test_board_is_hidden_while_it_is_moved(runs):
     """While the board is carried to its next pose the screen shows the prompt, not the board: no views then."""
@@ -117,6 +119,7 @@ def test_board_is_hidden_while_it_is_moved(runs):
     assert not corner_ids and not marker_ids
 
 
+@pytest.mark.slow
 @pytest.mark.browser
 def test_blink_rate_is_the_requested_one_within_a_refresh(runs):
     """The mean period between rising switches of each hold is 1 / rate within one refresh interval."""
@@ -131,6 +134,7 @@ def test_blink_rate_is_the_requested_one_within_a_refresh(runs):
     assert abs(np.mean(periods) - 1000 / RATE_HZ) <= refresh_ms, (np.mean(periods), refresh_ms)
 
 
+@pytest.mark.slow
 @pytest.mark.browser
 def test_phases_last_whole_refreshes(runs):
     """Every lit and dark half is a whole number of refreshes (at least one), near the nominal half period."""
@@ -144,6 +148,7 @@ def test_phases_last_whole_refreshes(runs):
     assert np.mean(np.abs(holds - state["halfRefreshes"]) <= 2.5) >= 0.9
 
 
+@pytest.mark.slow
 @pytest.mark.browser
 def test_prompts_advance_through_the_poses(runs):
     """Each pose: a move prompt naming it, then hold still; the schedule's pose index goes 0, then 1."""
@@ -158,6 +163,7 @@ def test_prompts_advance_through_the_poses(runs):
     assert all(not e["lit"] for e in runs["schedule"] if e["phase"] != "hold")  # no blinks while moving
 
 
+@pytest.mark.slow
 @pytest.mark.browser
 def test_saved_schedule_is_the_logged_one(runs):
     """"save schedule" downloads the documented JSON, whose switches are `window.blinkSchedule`."""
@@ -171,6 +177,7 @@ def test_saved_schedule_is_the_logged_one(runs):
     assert all(e["date_ms"] > 1e12 for e in saved["switches"])
 
 
+@pytest.mark.slow
 @pytest.mark.browser
 def test_no_console_errors_and_nothing_fetched(runs):
     log = runs["log"]

@@ -45,6 +45,7 @@ def _largest_difference(a: Unroller, b: Unroller, image, events, timing, targets
     return worst
 
 
+@pytest.mark.slow
 def test_torchscript_and_pt2_give_the_same_output(both):
     script, archive = both
     a, b = Unroller.load(script), Unroller.load(archive)
@@ -70,6 +71,7 @@ def test_card_says_torchscript_is_deprecated_and_what_replaces_it(tiny_model_pat
     assert card["formats"]["note"] == JIT_DEPRECATION
 
 
+@pytest.mark.slow
 def test_the_bundled_pt2_gives_the_bundled_models_output():
     from inference.unroller import BUNDLED_MODEL
 

@@ -124,6 +124,7 @@ def test_correct_loads_the_model_once(tmp_path, tiny_model_path, capsys, monkeyp
     assert len(loads) == 1 and shown and shown[-1][0] == shown[-1][1] == "4", err
 
 
+@pytest.mark.slow
 def test_train_and_evaluate_commands_show_bars(tmp_path, tiny_model_path, capsys, monkeypatch, every_update):
     from inference import evaluate, train
     from inference.dataset import write_split

@@ -304,6 +304,7 @@ def test_view_writes_a_rerun_recording(session, tmp_path):
     assert {"event_time", "host_time"} <= timelines["/events/frame"] and "rs_time" not in timelines["/events/frame"]
 
 
+@pytest.mark.slow
 def test_disk_full_mid_recording_stops_cleanly_and_recovers(tmp_path):
     # A file-size limit stands in for a full disk: writes past it fail with EFBIG, as ENOSPC would.
     out = tmp_path / "full.mcap"
