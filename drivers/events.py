@@ -66,10 +66,11 @@ class EventData:
         return len(self.cd)
 
 
-def event_image(cd: np.ndarray, width: int, height: int) -> np.ndarray:
-    """RGB picture of a window's events: ON red, OFF blue, on black."""
-    img = np.zeros((height, width, 3), np.uint8)
-    on = cd["p"] == 1
-    img[cd["y"][on], cd["x"][on], 0] = 255
-    img[cd["y"][~on], cd["x"][~on], 2] = 255
-    return img
+def event_image(cd: np.ndarray, width: int, height: int, step: int = 1) -> np.ndarray:
+    """RGB picture of a window's events: ON red, OFF blue (both: magenta), on black; with `step`, pixels are
+    binned `step` x `step` (a smaller picture: the live view's). One scattered write per event."""
+    w, h = -(-width // step), -(-height // step)
+    img = np.zeros(h * w * 3, np.uint8)
+    pixel = (cd["y"] // step).astype(np.intp) * w + cd["x"] // step
+    img[pixel * 3 + np.where(cd["p"] == 1, 0, 2)] = 255
+    return img.reshape(h, w, 3)

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from drivers.errors import RigError
+from drivers.events import event_image
 from drivers.interface import EventPacket, RSFrame
 from rig.viewer_target import ViewerTarget, viewer_target
 
@@ -91,16 +92,8 @@ def frame_preview(frame: RSFrame, max_width: int = MAX_WIDTH) -> np.ndarray:
 
 
 def event_preview(cd: np.ndarray, width: int, height: int, max_width: int = MAX_WIDTH) -> np.ndarray:
-    """`drivers.events.event_image` of `cd` (ON red, OFF blue) at most `max_width` wide, pixels binned by one step.
-
-    One scattered write instead of event_image's two masked ones: it runs on the view thread at every window.
-    """
-    step = -(-width // max_width)
-    w, h = -(-width // step), -(-height // step)
-    img = np.zeros(h * w * 3, np.uint8)
-    pixel = (cd["y"] // step).astype(np.intp) * w + cd["x"] // step
-    img[pixel * 3 + np.where(cd["p"] == 1, 0, 2)] = 255
-    return img.reshape(h, w, 3)
+    """`drivers.events.event_image` of `cd` (ON red, OFF blue) at most `max_width` wide, pixels binned."""
+    return event_image(cd, width, height, step=-(-width // max_width))
 
 
 class LiveView:

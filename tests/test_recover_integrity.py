@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message, Schema
 from mcap.writer import CompressionType, Writer
 
-from drivers.session import recover
+from drivers.session import chunks, recover
 from drivers.session.reader import SessionReader
 from drivers.session.recover import recover_session, survey_session
 from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig
@@ -223,9 +223,9 @@ def test_frames_that_do_not_state_their_length_are_read_in_bounded_pieces(compre
         data = lz4.frame.compress(records, store_size=False)
     chunk = Chunk(compression=compression, data=data, message_start_time=0, message_end_time=2999,
                   uncompressed_crc=zlib.crc32(records), uncompressed_size=2**62)  # a size no chunk has
-    monkeypatch.setattr(recover, "_DECOMPRESS_PIECE", 4096)
+    monkeypatch.setattr(chunks, "DECOMPRESS_PIECE", 4096)  # the one bounded path reader and recover share
     contents = recover._chunk_records(chunk)
     assert len(contents.records) == 3001 and contents.size == len(records) and contents.crc_checked
-    monkeypatch.setattr(recover, "_MAX_CHUNK_BYTES", len(records) - 1)
+    monkeypatch.setattr(chunks, "MAX_CHUNK_BYTES", len(records) - 1)
     with pytest.raises(recover._Bad, match="more than"):
         recover._chunk_records(chunk)

@@ -17,7 +17,6 @@ with the byte range; the reader turns it into one line naming the range and `rig
 
 from __future__ import annotations
 
-import io
 import struct
 import zlib
 from collections.abc import Iterator
@@ -28,14 +27,13 @@ import zstandard
 from mcap.records import ChunkIndex, Message
 from mcap.summary import Summary
 
-__all__ = ["ChunkDamage", "ChunkWalker"]
+__all__ = ["MAX_CHUNK_BYTES", "ChunkDamage", "ChunkDataError", "ChunkWalker", "decompress_chunk"]
 
 _CHUNK, _MESSAGE, _MESSAGE_INDEX = 0x06, 0x05, 0x07
 _RECORD_HEAD = struct.Struct("<BQ")
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start time, end time, uncompressed size, CRC, compression name length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _INDEX_HEAD = struct.Struct("<HI")  # channel id, length of its (log time, offset) entries
-_MAX_CHUNK_BYTES = 1 << 32  # a decompressed chunk larger than this is damage, not data
 
 
 class ChunkDamage(Exception):
@@ -157,44 +155,83 @@ def _chunk_data(body: memoryview, damage) -> tuple[bytes, int]:
         raise damage("its header is unreadable") from None
     if at + data_length != len(body):
         raise damage("its data does not fill the record")
-    compressed = body[at:]
     try:
-        data = _decompress(compressed, compression, damage)
-    except (zstandard.ZstdError, RuntimeError, ValueError, EOFError, MemoryError):
-        raise damage(f"it does not decompress ({compression})") from None
-    if len(data) > _MAX_CHUNK_BYTES or (crc == 0 and len(data) != size):
+        data = decompress_chunk(body[at:], compression)
+    except ChunkDataError as error:
+        raise damage(str(error)) from None
+    if crc == 0 and len(data) != size:
         raise damage(f"it decompresses to {len(data)} bytes, its header says {size}")
     return data, crc
 
 
-def _decompress(compressed: memoryview, compression: str, damage) -> bytes:
-    """The decompressed bytes, sized by the frame's own content size (bounded, so a damaged size cannot
-    exhaust memory); a frame that states none is read in pieces up to the same bound."""
+class ChunkDataError(ValueError):
+    """A chunk's data does not decompress, or would decompress past `MAX_CHUNK_BYTES`."""
+
+
+MAX_CHUNK_BYTES = 1 << 30  # a decompressed chunk larger than this is damage, not data (writers make MiBs)
+DECOMPRESS_PIECE = 1 << 20  # frames that do not state their length are decompressed this much at a time
+
+
+def decompress_chunk(data: bytes | memoryview, compression: str) -> bytes:
+    """A chunk's bytes, decompressed without trusting its size field, bounded so that damage cannot exhaust
+    memory. zstd and lz4 frames carry their own length: where the frame states it, one call decompresses
+    exactly that much (the library fails on a frame of another length); where it does not, the frame is
+    decompressed a bounded piece at a time. `rig recover` and the reader share this one path.
+
+    Raises:
+        ChunkDataError: unknown compression, a frame that does not decompress, or one past the bound.
+    """
     if compression == "":
-        return bytes(compressed)
+        return bytes(data)
+    if compression not in ("zstd", "lz4"):
+        raise ChunkDataError(f"unknown compression {compression[:16]!r}")
+    try:
+        declared = _frame_length(data, compression)
+        if declared is not None and declared > MAX_CHUNK_BYTES:
+            raise ChunkDataError(f"its {compression} frame claims {declared} bytes")
+        if declared is None:
+            return _decompressed_in_pieces(data, compression)
+        if compression == "zstd":
+            return zstandard.ZstdDecompressor().decompress(data)
+        return lz4.frame.decompress(data)
+    except (zstandard.ZstdError, RuntimeError, ValueError, OSError, EOFError, MemoryError) as error:
+        if isinstance(error, ChunkDataError):
+            raise
+        raise ChunkDataError(f"it does not decompress ({compression}, {type(error).__name__})") from None
+
+
+def _frame_length(data, compression: str) -> int | None:
+    """The decompressed length the frame header states (None: it states none)."""
     if compression == "zstd":
-        stated = zstandard.frame_content_size(compressed)
-        if stated > _MAX_CHUNK_BYTES:
-            raise damage(f"its zstd frame claims {stated} bytes")
-        if stated >= 0:
-            return zstandard.ZstdDecompressor().decompress(compressed, max_output_size=stated)
-        reader = zstandard.ZstdDecompressor().stream_reader(bytes(compressed))
-    elif compression == "lz4":
-        stated = lz4.frame.get_frame_info(compressed).get("content_size") or 0
-        if stated > _MAX_CHUNK_BYTES:
-            raise damage(f"its lz4 frame claims {stated} bytes")
-        if stated:
-            return lz4.frame.decompress(compressed)
-        reader = lz4.frame.LZ4FrameFile(io.BytesIO(bytes(compressed)))
-    else:
-        raise damage(f"unknown compression {compression!r}")
+        length = zstandard.frame_content_size(data)
+        return None if length < 0 else length
+    return lz4.frame.get_frame_info(data)["content_size"] or None  # 0: not stored
+
+
+def _decompressed_in_pieces(data, compression: str) -> bytes:
     pieces, total = [], 0
-    while piece := reader.read(1 << 20):
+    for piece in _decompressed_pieces(data, compression):
         total += len(piece)
-        if total > _MAX_CHUNK_BYTES:
-            raise damage(f"it decompresses to more than {_MAX_CHUNK_BYTES} bytes")
+        if total > MAX_CHUNK_BYTES:
+            raise ChunkDataError(f"it decompresses to more than {MAX_CHUNK_BYTES >> 20} MiB")
         pieces.append(piece)
     return b"".join(pieces)
+
+
+def _decompressed_pieces(data, compression: str) -> Iterator[bytes]:
+    """The decompressed bytes of the (first) frame, a bounded piece at a time."""
+    if compression == "zstd":
+        yield from zstandard.ZstdDecompressor().read_to_iter(bytes(data), write_size=DECOMPRESS_PIECE)
+        return
+    decompressor = lz4.frame.LZ4FrameDecompressor()
+    piece = decompressor.decompress(bytes(data), max_length=DECOMPRESS_PIECE)
+    while True:
+        yield piece
+        if decompressor.eof or decompressor.needs_input:
+            break
+        piece = decompressor.decompress(b"", max_length=DECOMPRESS_PIECE)
+    if not decompressor.eof:
+        raise ChunkDataError("its lz4 frame is cut short")
 
 
 def _messages(data: memoryview, wanted: set[int], damage) -> tuple[list[Message], dict[int, int]]:

@@ -67,7 +67,7 @@ class SessionReader:
             raise SessionInProgressError(f"{self.path}: still being recorded (it has no index until the recording "
                                          "ends); wait for it to finish (`rig info` shows what is written so far)")
         self._file.seek(0)
-        self._reader = SeekingReader(self._file, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        self._reader = SeekingReader(self._file, validate_crcs=True)  # summary, metadata, attachments
         try:
             self.summary = self._reader.get_summary()
             if self.summary is not None and not self._summary_crc_matches():

@@ -27,13 +27,10 @@ import json
 import mmap
 import os
 import zlib
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import lz4.frame
 import numpy as np
-import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
@@ -59,6 +56,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from drivers.errors import SessionError
 from drivers.session import messages
+from drivers.session.chunks import ChunkDataError, decompress_chunk
 
 __all__ = ["Damage", "RecoveryReport", "recover_session", "survey_session"]
 
@@ -75,8 +73,6 @@ _RESYNC_OPCODES = np.array(sorted(set(_READERS) - {Opcode.HEADER}), np.uint8)
 _SCAN_BLOCK = 4 << 20
 # Decompressed chunks beyond this are refused as damage (or a decompression bomb): the size field is not
 # trusted, so this bounds memory. Writers use chunks of a few MiB; the mcap reader refuses records over 4 GiB.
-_MAX_CHUNK_BYTES = 1 << 30
-_DECOMPRESS_PIECE = 1 << 20  # frames that do not state their length
 
 
 @dataclass
@@ -693,56 +689,8 @@ def _chunk_records(chunk: Chunk) -> _ChunkContents:
 
 
 def _decompressed(chunk: Chunk) -> bytes:
-    """A chunk's bytes, decompressed without trusting its size field, and refused past _MAX_CHUNK_BYTES so
-    that a damaged chunk cannot exhaust memory. zstd and lz4 frames carry their own length: where the
-    frame gives it, one call decompresses exactly that much (the library fails on a frame of another
-    length); where it does not, the frame is decompressed a bounded piece at a time."""
-    if chunk.compression == "":
-        return chunk.data
-    if chunk.compression not in ("zstd", "lz4"):
-        raise _Bad(f"chunk compression {chunk.compression[:16]!r} unknown")
+    """A chunk's bytes by the reader's own bounded path (`chunks.decompress_chunk`), whatever its size field."""
     try:
-        declared = _frame_length(chunk)
-        if declared is not None and declared > _MAX_CHUNK_BYTES:
-            raise _Bad(f"chunk's {chunk.compression} frame claims {declared} bytes")
-        if declared is None:
-            return _decompressed_in_pieces(chunk)
-        if chunk.compression == "zstd":
-            return zstandard.ZstdDecompressor().decompress(chunk.data)
-        return lz4.frame.decompress(chunk.data)
-    except (zstandard.ZstdError, RuntimeError, ValueError, OSError, EOFError, MemoryError) as error:
-        raise _Bad(f"chunk does not decompress ({type(error).__name__})") from None
-
-
-def _frame_length(chunk: Chunk) -> int | None:
-    """The decompressed length the chunk's frame header states (None: it states none)."""
-    if chunk.compression == "zstd":
-        length = zstandard.frame_content_size(chunk.data)
-        return None if length < 0 else length
-    return lz4.frame.get_frame_info(chunk.data)["content_size"] or None  # 0: not stored
-
-
-def _decompressed_in_pieces(chunk: Chunk) -> bytes:
-    pieces, total = [], 0
-    for piece in _decompressed_pieces(chunk):
-        total += len(piece)
-        if total > _MAX_CHUNK_BYTES:
-            raise _Bad(f"chunk decompresses to more than {_MAX_CHUNK_BYTES >> 20} MiB")
-        pieces.append(piece)
-    return b"".join(pieces)
-
-
-def _decompressed_pieces(chunk: Chunk) -> Iterator[bytes]:
-    """The decompressed bytes of a chunk's (first) frame, a bounded piece at a time."""
-    if chunk.compression == "zstd":
-        yield from zstandard.ZstdDecompressor().read_to_iter(chunk.data, write_size=_DECOMPRESS_PIECE)
-        return
-    decompressor = lz4.frame.LZ4FrameDecompressor()
-    piece = decompressor.decompress(chunk.data, max_length=_DECOMPRESS_PIECE)
-    while True:
-        yield piece
-        if decompressor.eof or decompressor.needs_input:
-            break
-        piece = decompressor.decompress(b"", max_length=_DECOMPRESS_PIECE)
-    if not decompressor.eof:
-        raise _Bad("chunk's lz4 frame is cut short")
+        return decompress_chunk(chunk.data, chunk.compression)
+    except ChunkDataError as error:
+        raise _Bad(f"chunk: {error}") from None

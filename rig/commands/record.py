@@ -63,14 +63,7 @@ def add_sim_options(p: argparse.ArgumentParser, *, sync_box: bool = False, liste
     """The simulated rig's options; `listed=False` accepts them without listing them in --help (rig record,
     where they apply only to the sim backend)."""
     p.add_argument("--config", type=Path, help="rig configuration (TOML), see below")
-    if listed:
-        g = p.add_argument_group("simulated rig (defaults: the demo rig)")
-    else:
-        class _Unlisted:  # the same options, with their help hidden
-            @staticmethod
-            def add_argument(*names, **kwargs):
-                return p.add_argument(*names, **{**kwargs, "help": argparse.SUPPRESS})
-        g = _Unlisted()
+    g = p.add_argument_group("simulated rig (defaults: the demo rig)")
     g.add_argument("--scene", help="scene name (default pan)")
     g.add_argument("--texture", help="background texture (default dead_leaves)")
     g.add_argument("--speed", type=float, help="image speed in px/s (default 400)")
@@ -90,6 +83,9 @@ def add_sim_options(p: argparse.ArgumentParser, *, sync_box: bool = False, liste
         g.add_argument("--sync-box", dest="sim_sync_box", choices=["off", "both", "events"],
                        help="USB sync box pulsing at start and stop, stamped by both cameras or the events only "
                             "(default off)")
+    if not listed:  # a group whose options all hide its help is left out of --help, title and all
+        for action in g._group_actions:
+            action.help = argparse.SUPPRESS
 
 
 def _read_config(args: argparse.Namespace) -> dict:
