@@ -10,6 +10,7 @@ into the calibration file, keeping what is already there for the other parts.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,11 +33,11 @@ from calib.time_sync import (
     sync_from_host_clock,
     sync_from_triggers,
 )
-from drivers.interface import RSFrame, decode_packets
+from drivers.interface import RSFrame
 
 __all__ = ["PARTS", "RigCalibration", "SessionData", "calibrate_homography", "calibrate_line_time", "calibrate_rig",
            "calibrate_sync", "existing_calibration", "fold_row0_offset", "line_time_from_readout", "load_session_data",
-           "split_bursts", "update_calibration"]
+           "read_session_data", "split_bursts", "update_calibration"]
 
 @dataclass
 class SessionData:
@@ -63,33 +64,69 @@ def load_session_data(path: str | os.PathLike, *, progress=None) -> SessionData:
 
     `progress(done, total)`, if given, is called as the event packets are decoded (the slow part).
     """
-    from drivers.session import messages
     from drivers.session.reader import SessionReader
 
     with SessionReader(path) as session:
-        frames = list(session.frames())
-        total = session.topic_counts().get(messages.EVENTS_TOPIC, 0)
-        decoded = []
-        for k, item in enumerate(decode_packets(session.packets()), 1):
-            decoded.append(item)
-            if progress is not None and (k % 20 == 0 or k == total):
-                progress(k, total)
-        records = session.sync_marker_records()
-        losses = session.losses()
+        return read_session_data(session, progress=progress)
+
+
+# A session's head, for re-syncing a recording before it is corrected (calib/session_sync.py).
+HEAD_FRAMES = 40
+HEAD_EVENTS_AFTER_S = 0.2  # events arriving this long after the last head frame still belong to it
+HEAD_MAX_PACKETS = 4000  # an imported capture has no host clock to stop at: this many packets
+HEAD_TRIGGER_EDGES = 60  # rising edges enough for a trigger sync
+
+
+def read_session_data(session, *, progress=None, head_frames: int | None = None, keep_cd: bool = True,
+                      ) -> SessionData:
+    """The one loader of a session's sync data (calibration and correction both read through it).
+
+    The whole session, or with `head_frames` only its first frames and the events of the same seconds
+    (see the HEAD_ constants). Sync-box pulses are matched to their trigger edges either way, so that
+    `rig calibrate` and `rig correct` see the same edges. `keep_cd=False` keeps only the triggers and
+    each packet's timing, for a trigger or host-clock sync that needs no CD events.
+    """
+    from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE
+    from drivers.session import messages
+    from drivers.session.stream import SessionStream
+
+    stream = SessionStream(session)
+    frames = list(stream.frames(0) if head_frames is None else itertools.islice(stream.frames(0), head_frames))
+    total = session.topic_counts().get(messages.EVENTS_TOPIC, 0)
+    # An imported capture's "host" times are sensor times (rig import says so in its metadata): no common clock.
+    host_clock = session.metadata().get("rig", {}).get("kind") != "imported"
+    host_end = max((f.host_time_ns for f in frames), default=0) + int(HEAD_EVENTS_AFTER_S * 1e9)
+    kept, triggers, packet_host, packet_end, size, rising = [], [], [], [], None, 0
+    for k, d in enumerate(stream.packets_from(-np.inf), 1):
+        size = size or (d.packet.width, d.packet.height)
+        in_head = head_frames is None or (host_clock and 0 < d.packet.host_time_ns <= host_end)
+        if len(d.triggers):
+            triggers.append(d.triggers)
+            rising += int((d.triggers["p"] == 1).sum())
+        if len(d.cd) and in_head and (head_frames is None or host_clock):
+            if keep_cd:
+                kept.append(d.cd)
+            if d.packet.host_time_ns > 0:
+                packet_host.append(d.packet.host_time_ns / 1e3)
+                packet_end.append(float(d.cd["t"].max()))
+        if progress is not None and (k % 20 == 0 or k == total):
+            progress(k, total)
+        if head_frames is not None and (k >= HEAD_MAX_PACKETS or rising >= HEAD_TRIGGER_EDGES
+                                        or (host_clock and d.packet.host_time_ns > host_end)):
+            break
     if not frames:
-        raise CalibrationError(f"{path}: the session has no RS frames")
-    if not decoded:
-        raise CalibrationError(f"{path}: the session has no events")
-    cd = np.concatenate([d.cd for d in decoded])
-    triggers = np.concatenate([d.triggers for d in decoded])
-    size = (decoded[0].packet.width, decoded[0].packet.height)
-    timed = [d for d in decoded if len(d.cd) and d.packet.host_time_ns > 0]
-    packet_host_us = np.array([d.packet.host_time_ns / 1e3 for d in timed])
-    packet_end_us = np.array([float(d.cd["t"].max()) for d in timed])
+        raise CalibrationError(f"{session.path}: the session has no RS frames")
+    if size is None:
+        raise CalibrationError(f"{session.path}: the session has no events")
+    cd = np.concatenate(kept) if kept else np.zeros(0, EVENT_DTYPE)
+    packet_host_us, packet_end_us = np.array(packet_host), np.array(packet_end)
     # The sync box pulses the same Trigger In as ExposureActive would: its edges are not frames.
-    markers, triggers = match_markers(records, triggers, packet_host_us, packet_end_us)
-    return SessionData(Path(path), frames, cd[np.argsort(cd["t"], kind="stable")], triggers, size,
-                       packet_host_us=packet_host_us, packet_end_us=packet_end_us, markers=markers, losses=losses)
+    markers, edges = match_markers(session.sync_marker_records(),
+                                   np.concatenate(triggers) if triggers else np.zeros(0, TRIGGER_DTYPE),
+                                   packet_host_us, packet_end_us)
+    return SessionData(Path(session.path), frames, cd[np.argsort(cd["t"], kind="stable")], edges, size,
+                       packet_host_us=packet_host_us, packet_end_us=packet_end_us, markers=markers,
+                       losses=session.losses())
 
 
 def calibrate_sync(data: SessionData, *, channel: int | None = None,

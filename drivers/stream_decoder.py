@@ -63,6 +63,22 @@ class StreamDecoder:
         self.dropped = 0
         self.bytes_in = 0
 
+    def resume_at(self, time_base_us: int) -> StreamDecoder:
+        """Start mid-stream, where the time high in effect is `time_base_us` (`drivers.time_base`).
+
+        No row, vector base or partial word is known there: words that need one are dropped until the
+        stream sets it, as at the start of a stream. Call before the first `decode`.
+        """
+        if self.bytes_in:
+            raise RuntimeError("StreamDecoder.resume_at: the decoder has already decoded bytes")
+        base = int(time_base_us)
+        if self.encoding == "EVT3":
+            self._state[:] = evt3.new_state()
+            self._state[[0, 1, 2]] = (1, base >> 24, (base >> 12) & 0xFFF)  # started, loops, high
+        else:
+            self._state[:] = (1, base >> 34, (base >> 6) & ((1 << 28) - 1))  # started, loops, high
+        return self
+
     @property
     def pending_bytes(self) -> int:
         """Bytes of an incomplete word held back until the next chunk."""

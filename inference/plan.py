@@ -5,7 +5,7 @@
 
 Everything that can be refused is refused here, before any output is written: the session lacking
 frames or events, a calibration missing a part or made for another rig. The session's own clock
-(`inference.session_clock`) is folded into the plan's calibration, so a shard carries all a worker
+(`calib.session_sync`) is folded into the plan's calibration, so a shard carries all a worker
 needs. A plan is a small frozen dataclass (paths, numbers, the calibration): it pickles.
 """
 
@@ -26,9 +26,17 @@ from drivers.errors import SessionError
 from drivers.interface import RSFrame
 from drivers.session import messages
 from drivers.session.reader import SessionReader
-from inference.session_clock import session_clock
+from drivers.session.stream import SessionStream
 
-__all__ = ["CorrectionPlan", "TargetTimes", "check_calibration", "plan_correction"]
+__all__ = ["CorrectionPlan", "TargetTimes", "TargetTimesError", "check_calibration", "plan_correction"]
+
+
+class TargetTimesError(ValueError):
+    """Target times that cannot be parsed; `text` is what was given (the CLI names its own flag)."""
+
+    def __init__(self, text: str, problem: str) -> None:
+        super().__init__(f"target times {text!r}: {problem}")
+        self.text, self.problem = text, problem
 
 
 @dataclass(frozen=True)
@@ -50,17 +58,17 @@ class TargetTimes:
         try:
             values = [float(p) for p in parts]
         except ValueError:
-            raise ValueError(f"--times: {text!r} is not a number or a comma-separated list of numbers") from None
+            raise TargetTimesError(text, "not a number or a comma-separated list of numbers") from None
         if not values:
-            raise ValueError("--times: give a count (8) or fractions (0,0.5,1)")
+            raise TargetTimesError(text, "give a count (8) or fractions (0,0.5,1)")
         if absolute:
             return cls(absolute_us=tuple(values))
         if len(values) == 1 and "." not in parts[0]:
             if values[0] < 1:
-                raise ValueError(f"--times: a count must be at least 1, not {parts[0]}")
+                raise TargetTimesError(text, f"a count must be at least 1, not {parts[0]}")
             return cls(count=int(values[0]))
         if not all(0.0 <= v <= 1.0 for v in values):
-            raise ValueError(f"--times: fractions of the readout window must lie in [0, 1], not {text!r}")
+            raise TargetTimesError(text, "fractions of the readout window must lie in [0, 1]")
         return cls(fractions=tuple(values))
 
     def in_window(self, start_us: float, end_us: float) -> list[float]:
@@ -129,6 +137,8 @@ def plan_correction(session: str | os.PathLike, calibration: Calibration | str |
     source = str(calibration) if not isinstance(calibration, Calibration) else "calibration"
     if not isinstance(calibration, Calibration):
         calibration = load_calibration(calibration)
+    from calib.session_sync import session_clock
+
     with SessionReader(session) as reader:
         total, camera_line_time_us = _check_session(reader, calibration, source)
         selected = _selected_frames(session, total, frames)  # before the clock: that reads the session
@@ -158,15 +168,20 @@ def _selected_frames(session: Path, total: int, frames: slice) -> range:
 
 
 def _check_session(reader: SessionReader, calibration: Calibration, source: str) -> tuple[int, float]:
-    """The session's frame count and camera line time (us), once its frames and events fit the calibration."""
+    """The session's frame count and camera line time (us), once its frames and events fit the calibration.
+
+    The count comes from the summary and the first frame and packet from the first chunk of each: a
+    long capture is not walked (drivers/session/stream.py).
+    """
+    stream = SessionStream(reader)
     counts = reader.topic_counts()
-    if not counts.get(messages.IMAGE_TOPIC):
+    if not stream.frame_count():
         raise SessionError(f"{reader.path}: the session has no RS frames to correct")
     if not counts.get(messages.EVENTS_TOPIC):
         raise SessionError(f"{reader.path}: the session has no events; correction needs both cameras")
-    packet, frame = next(reader.packets()), next(reader.frames())
+    packet, frame = next(reader.packets()), next(stream.frames(0))
     check_calibration(calibration, frame, (packet.width, packet.height), source)
-    return counts[messages.IMAGE_TOPIC], frame.line_time_ns / 1000.0
+    return stream.frame_count(), frame.line_time_ns / 1000.0
 
 
 def _warn_about_clock(session: Path, clock: dict) -> None:

@@ -5,25 +5,29 @@
 
 A frame's window runs from the exposure start of row 0 to the exposure end of the last row; its
 events (plus a margin either side, for decoding and clock slack) are mapped into RS pixels and onto
-the RS clock with the plan's calibration. Events are decoded as the frames need them, so memory
-holds about one window; a packet wholly before the current window is skipped without mapping. A
-shard that starts mid-session therefore sees exactly the events a whole-session run gives its
-frames. Simulated sessions carry GS truth; a window holds the truth images stamped inside it.
+the RS clock with the plan's calibration. The session is read through its stream
+(drivers/session/stream.py): the plan's first frame is found from the index, and the events are
+decoded from a packet just before its window, so a shard late in a long capture costs what an
+early one costs. Events are decoded as the frames need them, so memory holds about one window; a
+packet wholly before the current window is skipped without mapping. A shard that starts
+mid-session sees exactly the events a whole-session run gives its frames. Simulated sessions carry
+GS truth; a window holds the truth images stamped inside it.
 """
 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from drivers.events import EVENT_DTYPE
-from drivers.interface import ReadoutDirection, RSFrame, decode_packets
+from drivers.interface import DecodedPacket, ReadoutDirection, RSFrame
 from drivers.session import messages
 from drivers.session.reader import SessionReader
+from drivers.session.stream import SessionStream
 from inference.plan import CorrectionPlan
 from inference.representations import RSTiming
 
@@ -86,9 +90,14 @@ def rs_image_u8(frame: RSFrame) -> np.ndarray:
 def windows(plan: CorrectionPlan) -> Iterator[Window]:
     """The plan's frames, in order, each with its window's events and truth; the session is opened once."""
     with SessionReader(plan.session) as session:
-        frames = itertools.islice(session.frames(), plan.frames.start, plan.frames.stop, plan.frames.step)
-        events = _EventWindows(session, plan)
-        truth = _TruthWindows(session)
+        stream = SessionStream(session)
+        first = plan.frames.start if len(plan.frames) else 0
+        frames = itertools.islice(stream.frames(first), 0, len(plan.frames) * plan.frames.step, plan.frames.step)
+        calibration = plan.calibration
+        # Decoding starts just before the first window's events (the clock's inverse, a microsecond early).
+        events = _EventWindows(lambda start_rs_us: stream.packets_from(
+            float(calibration.rs_time_to_event_us(start_rs_us)) - 1.0), calibration)
+        truth = _TruthWindows(session, stream.truth_images(first))
         for index, frame in zip(plan.frames, frames, strict=False):
             timing = RSTiming(frame.exposure_start_ns / 1000.0, plan.line_time_us, frame.exposure_ns / 1000.0,
                               frame.height)
@@ -104,15 +113,18 @@ def windows(plan: CorrectionPlan) -> Iterator[Window]:
 class _EventWindows:
     """The session's events, mapped, handed out window by window (windows start later and later)."""
 
-    def __init__(self, session: SessionReader, plan: CorrectionPlan) -> None:
-        self._decoded = decode_packets(session.packets())
-        self._calibration = plan.calibration
+    def __init__(self, packets_from, calibration) -> None:
+        self._packets_from = packets_from  # start time (RS clock, us) -> decoded packets from just before it
+        self._decoded: Iterator[DecodedPacket] | None = None
+        self._calibration = calibration
         self._buffer: list[np.ndarray] = []
         self._latest = -np.inf
         self._exhausted = False
 
     def between(self, start_us: float, end_us: float) -> np.ndarray:
         first, last = start_us - WINDOW_MARGIN_US, end_us + WINDOW_MARGIN_US
+        if self._decoded is None:
+            self._decoded = iter(self._packets_from(first))
         while not self._exhausted and self._latest < last:
             d = next(self._decoded, None)
             if d is None:
@@ -131,9 +143,9 @@ class _EventWindows:
 class _TruthWindows:
     """Simulated GS truth, handed out window by window like the events (none for a real recording)."""
 
-    def __init__(self, session: SessionReader) -> None:
+    def __init__(self, session: SessionReader, images: Iterable[tuple[int, np.ndarray]]) -> None:
         has_truth = session.topic_counts().get(messages.TRUTH_IMAGE_TOPIC, 0) > 0
-        self._images = session.truth_images() if has_truth else iter(())
+        self._images = iter(images) if has_truth else iter(())
         self._buffer: list[tuple[int, np.ndarray]] = []
         self._exhausted = not has_truth
 

@@ -86,7 +86,7 @@ def test_target_times_parse(text, expected):
 
 @pytest.mark.parametrize("text", ["0", "x", "0,2", ""])
 def test_bad_target_times_are_refused(text):
-    with pytest.raises(ValueError, match="--times"):
+    with pytest.raises(ValueError, match="target times"):
         TargetTimes.parse(text)
 
 

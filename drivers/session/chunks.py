@@ -59,12 +59,29 @@ class ChunkWalker:
         self.unchecked: set[int] = set()
         self._counted: dict[int, int] = {}  # messages per channel in the verified chunks
 
-    def messages(self, channel_ids: set[int]) -> Iterator[Message]:
-        """The messages of `channel_ids` in file order, from checked chunks only."""
-        holding = [c for c in self.chunks if not c.message_index_offsets or channel_ids & set(c.message_index_offsets)]
-        for chunk in holding:
+    def messages(self, channel_ids: set[int], *, from_offset: int = 0, to_offset: int | None = None,
+                 log_time_range: tuple[int, int] | None = None) -> Iterator[Message]:
+        """The messages of `channel_ids` in file order, from checked chunks only: those of the chunks starting
+        at byte `from_offset` or later (and before `to_offset`), and with `log_time_range` (start, end) only
+        chunks whose times overlap it."""
+        for chunk in self.holding(channel_ids):
+            at = chunk.chunk_start_offset
+            if at < from_offset or (to_offset is not None and at >= to_offset):
+                continue
+            if log_time_range is not None and (chunk.message_end_time < log_time_range[0]
+                                               or chunk.message_start_time >= log_time_range[1]):
+                continue
             yield from self._read(chunk, channel_ids)
         self._check_totals(channel_ids)
+
+    def holding(self, channel_ids: set[int]) -> list[ChunkIndex]:
+        """The chunks (file order) that hold messages of `channel_ids`, as their message indexes say."""
+        return [c for c in self.chunks if not c.message_index_offsets or channel_ids & set(c.message_index_offsets)]
+
+    def listed_counts(self, index: ChunkIndex) -> dict[int, int] | None:
+        """Messages per channel in a chunk, from its message indexes (read, not decompressed); None: none."""
+        end = index.chunk_start_offset + index.chunk_length
+        return self._listed_counts(index, lambda reason: ChunkDamage(index.chunk_start_offset, end, reason))
 
     def verify_remaining(self) -> None:
         """Check every chunk not read yet (those of topics nobody decoded), then every channel's total."""

@@ -35,10 +35,13 @@ __all__ = [
     "MARKER_TOPIC",
     "MSGDEFS",
     "READOUT_TOPIC",
+    "SEEK_FORMAT",
+    "SEEK_RECORD",
     "TRUTH_IMAGE_TOPIC",
     "frame_from_messages",
     "frame_messages",
     "image_cdr",
+    "lane",
     "marker_message",
     "packet_cdr",
     "packet_from_message",
@@ -55,6 +58,17 @@ EVENTS_TOPIC = "/events"
 TRUTH_IMAGE_TOPIC = "/truth/gs_image"
 GS_IMAGE_TOPIC = "/gs/image"  # written by `rig correct` into its own corrected.mcap
 MARKER_TOPIC = "/sync/markers"
+
+# The metadata record that says a session can be read from the middle (drivers/session/stream.py):
+# each /events packet's `time_base` holds the time high in effect where it starts (drivers/time_base.py),
+# and frames fill chunks apart from events. Sessions without it are read from their start.
+SEEK_RECORD = "seek"
+SEEK_FORMAT = {"time_base": "evt-time-high-us", "lanes": "frames,events"}
+
+
+def lane(topic: str) -> str:
+    """The chunk lane a topic is written in: events apart, so frames are found without decompressing them."""
+    return "events" if topic == EVENTS_TOPIC else "frames"
 
 _SEPARATOR = "=" * 80
 _HEADER = """std_msgs/Header header"""
@@ -176,9 +190,10 @@ def frame_from_messages(image_msg, readout_msg) -> RSFrame:
                    host_time_ns=int(readout_msg.host_time_ns))
 
 
-def packet_message(packet: EventPacket) -> dict:
+def packet_message(packet: EventPacket, time_base: int = 0) -> dict:
+    """`time_base`: the EVT time high in effect where the packet starts (`drivers.time_base`), 0 unknown."""
     return {"header": {"stamp": stamp(packet.host_time_ns), "frame_id": "events"}, "height": packet.height,
-            "width": packet.width, "seq": packet.seq, "time_base": 0, "encoding": packet.encoding,
+            "width": packet.width, "seq": packet.seq, "time_base": time_base, "encoding": packet.encoding,
             "is_bigendian": False, "events": packet.data}
 
 
@@ -283,14 +298,14 @@ def image_cdr(image: np.ndarray, encoding: str, stamp_time_ns: int, frame_id: st
     return head.with_bytes(data)
 
 
-def packet_cdr(packet: EventPacket) -> bytes:
-    """`packet_message(packet)` serialized as CDR."""
+def packet_cdr(packet: EventPacket, time_base: int = 0) -> bytes:
+    """`packet_message(packet, time_base)` serialized as CDR."""
     head = _CdrHead()
     head.header(packet.host_time_ns, "events")
     head.u32(packet.height)
     head.u32(packet.width)
     head.u64(packet.seq)
-    head.u64(0)  # time_base
+    head.u64(time_base)
     head.string(str(packet.encoding))
     head.u8(0)  # is_bigendian
     return head.with_bytes(packet.data)

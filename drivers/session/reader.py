@@ -154,11 +154,23 @@ class SessionReader:
         return [a.name for a in self.summary.attachment_indexes]
 
     # --- data ---------------------------------------------------------------------------------
-    def raw_messages(self, topics: list[str] | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    @property
+    def chunks(self) -> ChunkWalker:
+        """The checked chunk reader (drivers/session/stream.py seeks with its index)."""
+        return self._chunks
+
+    def channel_ids(self, topic: str) -> set[int]:
+        return {cid for cid, ch in self.summary.channels.items() if ch.topic == topic}
+
+    def raw_messages(self, topics: list[str] | None = None, *, from_offset: int = 0, to_offset: int | None = None,
+                     log_time_range: tuple[int, int] | None = None,
+                     ) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """(schema, channel, message) of `topics` (default all) in file order, every chunk checked (chunks.py).
 
         File order is arrival order. Log-time order could swap two event packets whose host times jitter,
-        and EVT 3.0 must be decoded in the order the sensor sent it.
+        and EVT 3.0 must be decoded in the order the sensor sent it. `from_offset` and `log_time_range`
+        (`to_offset`) and `log_time_range` leave out whole chunks (starting before that byte, at or after
+        `to_offset`, not overlapping those log times): the stream seeks so (drivers/session/stream.py).
         """
         channels = self.summary.channels
         wanted = {cid for cid, ch in channels.items() if topics is None or ch.topic in topics}
@@ -168,7 +180,10 @@ class SessionReader:
                 for schema, channel, message in self._reader.iter_messages(topics=topics, log_time_order=False):
                     yield schema, channel, message
                 return
-            for message in self._chunks.messages(wanted):
+            for message in self._chunks.messages(wanted, from_offset=from_offset, to_offset=to_offset,
+                                                 log_time_range=log_time_range):
+                if log_time_range is not None and not log_time_range[0] <= message.log_time < log_time_range[1]:
+                    continue
                 channel = channels[message.channel_id]
                 yield self.summary.schemas.get(channel.schema_id), channel, message
         except ChunkDamage as damage:
@@ -202,8 +217,8 @@ class SessionReader:
         return SessionError(f"{self.path}: session data is damaged at {where}: {damage.reason}; "
                             f"`rig recover {self.path} --out fixed.mcap` keeps every intact chunk")
 
-    def _decoded(self, topics: list[str]) -> Iterator:
-        for schema, channel, message in self.raw_messages(topics):
+    def _decoded(self, topics: list[str], **where) -> Iterator:
+        for schema, channel, message in self.raw_messages(topics, **where):
             decode = self._decoders.get(channel.id)
             if decode is None:
                 decode = self._decoders[channel.id] = self._factory.decoder_for(channel.message_encoding, schema)
@@ -217,10 +232,11 @@ class SessionReader:
                                    f"not decode ({type(error).__name__}); `rig recover` cannot mend it") from None
             yield channel.topic, message, decoded
 
-    def frames(self) -> Iterator[RSFrame]:
-        """RS frames in recording order."""
+    def frames(self, *, from_offset: int = 0) -> Iterator[RSFrame]:
+        """RS frames in recording order (from the chunk at byte `from_offset` on: `SessionStream.frames`)."""
         pending: dict[tuple[int, int], dict] = {}
-        for topic, message, decoded in self._decoded([messages.IMAGE_TOPIC, messages.READOUT_TOPIC]):
+        for topic, message, decoded in self._decoded([messages.IMAGE_TOPIC, messages.READOUT_TOPIC],
+                                                     from_offset=from_offset):
             key = (message.log_time, message.sequence)
             parts = pending.setdefault(key, {})
             parts[topic] = decoded
@@ -233,12 +249,21 @@ class SessionReader:
 
     def packets(self) -> Iterator[EventPacket]:
         """Event packets in recording order."""
-        for _, message, decoded in self._decoded([messages.EVENTS_TOPIC]):
+        for packet, _ in self.packets_with_time_base():
+            yield packet
+
+    def packets_with_time_base(self, *, from_offset: int = 0, to_offset: int | None = None,
+                               ) -> Iterator[tuple[EventPacket, int]]:
+        """Event packets and each one's stored time base (`drivers.time_base`; 0 unknown), from the chunk at
+        byte `from_offset` (to the one before `to_offset`)."""
+        for _, message, decoded in self._decoded([messages.EVENTS_TOPIC], from_offset=from_offset,
+                                                 to_offset=to_offset):
             try:
                 packet = messages.packet_from_message(decoded)
+                time_base = int(decoded.time_base)
             except (ValueError, TypeError, AttributeError) as error:
                 raise SessionError(f"{self.path}: bad event packet at log time {message.log_time}: {error}") from None
-            yield packet
+            yield packet, time_base
 
     def gs_images(self) -> Iterator[tuple[int, int, np.ndarray]]:
         """Corrected output (`rig correct`'s corrected.mcap): (log time ns, RS-clock ns, uint8 GS image)."""
@@ -249,9 +274,9 @@ class SessionReader:
                 raise SessionError(f"{self.path}: bad GS image at log time {message.log_time}: {error}") from None
             yield message.log_time, messages.stamp_ns(decoded.header.stamp), image
 
-    def truth_images(self) -> Iterator[tuple[int, np.ndarray]]:
-        """Simulated sessions: (RS-clock time in ns, float32 GS image in [0, 1])."""
-        for _, message, decoded in self._decoded([messages.TRUTH_IMAGE_TOPIC]):
+    def truth_images(self, *, from_offset: int = 0) -> Iterator[tuple[int, np.ndarray]]:
+        """Simulated sessions: (RS-clock time in ns, float32 GS image in [0, 1]), from byte `from_offset` on."""
+        for _, message, decoded in self._decoded([messages.TRUTH_IMAGE_TOPIC], from_offset=from_offset):
             try:
                 image = messages.image_from_message(decoded).astype(np.float32) / 65535.0
             except (ValueError, TypeError, AttributeError) as error:

@@ -31,6 +31,7 @@ from pathlib import Path
 import lz4.frame
 import numpy as np
 import zstandard
+from mcap._chunk_builder import ChunkBuilder  # the one the Writer builds its own chunks with
 from mcap.data_stream import RecordBuilder
 from mcap.records import Chunk, ChunkIndex, MessageIndex, Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -41,6 +42,7 @@ from drivers.errors import SessionError
 from drivers.interface import EventPacket, RSFrame
 from drivers.session import messages
 from drivers.session.in_progress import hold_write_lock
+from drivers.time_base import TimeBaseTracker
 
 __all__ = ["COMPRESSIONS", "SOFTWARE_VERSION", "SessionWriter"]
 
@@ -299,7 +301,9 @@ class _Disk:
 
 
 class _ParallelChunkWriter(McapWriter):
-    """mcap's Writer with its one chunk step (compress, checksum, write, index) moved off the caller.
+    """mcap's Writer with its one chunk step (compress, checksum, write, index) moved off the caller, and
+    one chunk being filled per lane (`use_lane`): frames and events fill chunks of their own, so a
+    reader finds frames without decompressing events (MCAP allows chunks whose times overlap).
 
     Everything else (records, statistics, message indexes, summary, footer) is the library's.
     """
@@ -316,6 +320,36 @@ class _ParallelChunkWriter(McapWriter):
         self.chunks_by_compression: dict[str, int] = {}
         # The library's own compression is never used: chunks are compressed by _Compressor.
         super().__init__(self._disk, chunk_size=chunk_size, compression=CompressionType.NONE)
+        self._lanes: dict[str, ChunkBuilder] = {}
+
+    def use_lane(self, lane: str) -> None:
+        """Messages (and channels) added from now on go to `lane`'s chunk."""
+        builder = self._lanes.get(lane)
+        if builder is None:
+            if not self._lanes:  # the library's own builder is the first lane
+                builder = self._Writer__chunk_builder
+            else:
+                builder = ChunkBuilder()
+                for schema in self._Writer__schemas.values():  # every lane's first chunk defines them
+                    builder.add_schema(schema)
+            self._lanes[lane] = builder
+        self._Writer__chunk_builder = builder
+
+    def _finalize_other_lanes(self) -> None:
+        current = self._Writer__chunk_builder
+        for builder in self._lanes.values():
+            if builder is not current:
+                self._Writer__chunk_builder = builder
+                self._Writer__finalize_chunk()
+        self._Writer__chunk_builder = current
+
+    def flush(self) -> None:
+        self._finalize_other_lanes()
+        super().flush()
+
+    def finish(self) -> None:
+        self._finalize_other_lanes()
+        super().finish()
 
     def _Writer__finalize_chunk(self) -> None:  # noqa: N802 - overrides mcap's private chunk step
         builder = self._Writer__chunk_builder
@@ -370,12 +404,14 @@ class SessionWriter:
         workers: compression threads (default: one per CPU, 2 to 4).
         in_flight: chunks compressing or waiting for the disk before `write_*` waits; a crash loses
             at most these and the chunk being filled.
+        seekable: False writes the file as sessions before the `seek` record were written (frames and
+            events in one lane, no time bases): what an old session looks like, for comparisons.
     """
 
     def __init__(self, path: str | os.PathLike, *, compression: str = "zstd",
                  chunk_bytes: int = DEFAULT_CHUNK_BYTES, zstd_level: int = DEFAULT_ZSTD_LEVEL,
                  zstd_hash_log: int | None = DEFAULT_ZSTD_HASH_LOG, workers: int | None = None,
-                 in_flight: int = DEFAULT_IN_FLIGHT) -> None:
+                 in_flight: int = DEFAULT_IN_FLIGHT, seekable: bool = True) -> None:
         if compression not in COMPRESSIONS:
             raise ValueError(f"SessionWriter: compression must be one of {', '.join(COMPRESSIONS)}, "
                              f"not {compression!r}")
@@ -398,7 +434,18 @@ class SessionWriter:
                                          name=name, encoding=SchemaEncoding.ROS2, data=data)
         created = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         self._writer.add_metadata("software", {"version": SOFTWARE_VERSION, "created": created})
+        # What lets a reader seek (drivers/session/stream.py): without this record it reads from the start.
+        if seekable:
+            self._writer.add_metadata(messages.SEEK_RECORD, messages.SEEK_FORMAT)
+        self._seekable = seekable
+        self._time_bases: TimeBaseTracker | None = None
         self.closed = False
+
+    def __enter__(self) -> SessionWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.finish()
 
     # --- messages -----------------------------------------------------------------------------
     def _channel(self, topic: str, type_name: str) -> int:
@@ -409,6 +456,7 @@ class SessionWriter:
         return channel
 
     def _write(self, topic: str, type_name: str, data: bytes, t: int, sequence: int = 0) -> None:
+        self._writer.use_lane(messages.lane(topic) if self._seekable else "all")
         self._writer.add_message(self._channel(topic, type_name), t, data, t, sequence & 0xFFFFFFFF)
 
     def write_frame(self, frame: RSFrame, *, log_time_ns: int | None = None) -> None:
@@ -422,7 +470,11 @@ class SessionWriter:
 
     def write_packet(self, packet: EventPacket, *, log_time_ns: int | None = None) -> None:
         t = packet.host_time_ns if log_time_ns is None else log_time_ns
-        self._write(messages.EVENTS_TOPIC, messages.EVENTS_TYPE, messages.packet_cdr(packet), t, packet.seq)
+        if self._time_bases is None:
+            self._time_bases = TimeBaseTracker(str(packet.encoding).upper())
+        time_base = self._time_bases.advance(packet.data) if self._seekable else 0
+        self._write(messages.EVENTS_TOPIC, messages.EVENTS_TYPE, messages.packet_cdr(packet, time_base), t,
+                    packet.seq)
 
     def write_truth_image(self, image: np.ndarray, rs_time_ns: int, log_time_ns: int) -> None:
         """A simulated GS truth image (float linear intensity in [0, 1], mono or RGB) at a time on the RS clock.
