@@ -46,10 +46,12 @@ def test_every_message_reads_back_with_rosbags(exported):
         assert [g for g in got if g[0] == topic] == [(*w[:2], t, w[3]) for w, t in zip(mine, times, strict=True)]
     assert len(got) == len(want)
     with SessionReader(session) as s:
-        last_frame, last_packet = list(s.frames())[-1], list(s.packets())[-1]
+        last_frame, (last_packet, last_time_base) = list(s.frames())[-1], list(s.packets_with_time_base())[-1]
     np.testing.assert_array_equal(messages.image_from_message(decoded[messages.IMAGE_TOPIC]), last_frame.image)
     assert bytes(decoded[messages.EVENTS_TOPIC].events) == last_packet.data
-    assert decoded[messages.EVENTS_TOPIC].encoding == "evt3" and decoded[messages.EVENTS_TOPIC].time_base == 0
+    # The time base the session stores (drivers/time_base.py); event_camera_msgs leaves it free for evt3.
+    assert decoded[messages.EVENTS_TOPIC].encoding == "evt3"
+    assert decoded[messages.EVENTS_TOPIC].time_base == last_time_base > 0
     assert decoded[messages.READOUT_TOPIC].exposure_start_ns == last_frame.exposure_start_ns
 
 

@@ -237,6 +237,7 @@ def test_falling_behind_degrades_compression_before_dropping(tmp_path, rig_data,
     assert {c: chunks.count(c) for c in set(chunks)} == {c: n for c, n in by_compression.items() if n}
 
 
+@pytest.mark.hardware_fake
 def test_sync_box_markers_are_stored_on_the_host_clock_of_frames(tmp_path, rig_data):
     from sdk_fakes import FakeMcp2221, fake_hidapi
 
@@ -298,27 +299,30 @@ def test_disk_error_is_raised_to_the_writer_in_one_line(tmp_path, rig_data, monk
 
 
 def test_unpaced_sources_are_written_in_host_time_order(tmp_path):
-    """Simulated and replayed streams reach the file interleaved in time, as live cameras' do: one
-    damaged chunk then costs a slice of time of both streams, not most of one stream."""
-    from mcap.records import Channel, Message
-    from mcap.stream_reader import StreamReader
-
+    """Simulated and replayed streams reach the file interleaved in time, as live cameras' do: frames and
+    events fill chunks of their own lanes, closed together, so one damaged chunk costs a slice of time of
+    one stream, not most of it."""
     from rig.simulate import simulate_session
 
     path = tmp_path / "s.mcap"
     config = SimConfig(rs=RSCameraConfig(width=96, height=64), events=EventCameraConfig(width=96, height=64))
     simulate_session(path, config, 0.5, truth_per_frame=0, chunk_bytes=64 * 1024)
-    topics, in_file_order = {}, []
-    with open(path, "rb") as f:
-        for item in StreamReader(f).records:  # chunks are opened in place: records in file order
-            if isinstance(item, Channel):
-                topics[item.id] = item.topic
-            elif isinstance(item, Message) and topics[item.channel_id] in (messages.IMAGE_TOPIC,
-                                                                                messages.EVENTS_TOPIC):
-                in_file_order.append((topics[item.channel_id], item.log_time))
-    times = [t for _, t in in_file_order]
-    assert times == sorted(times)
-    assert {topic for topic, _ in in_file_order} == {messages.IMAGE_TOPIC, messages.EVENTS_TOPIC}
+    with SessionReader(path) as reader:
+        lanes = {topic: reader.channel_ids(topic) for topic in (messages.IMAGE_TOPIC, messages.EVENTS_TOPIC)}
+        held = {topic: [] for topic in lanes}  # (file position of the chunk, messages of the topic in it)
+        for k, chunk in enumerate(reader.chunks.chunks):
+            counts = reader.chunks.listed_counts(chunk)
+            for topic, ids in lanes.items():
+                if sum(counts.get(i, 0) for i in ids):
+                    held[topic].append((k, sum(counts.get(i, 0) for i in ids)))
+        for topic in lanes:
+            times = [m.log_time for _, _, m in reader.raw_messages([topic])]
+            assert times == sorted(times) and len(times) > 4
+            assert max(n for _, n in held[topic]) <= len(times) / 4, topic  # no chunk holds much of a stream
+    images, events = ({k for k, _ in held[topic]} for topic in lanes)
+    assert not images & events
+    # The two lanes' chunks alternate through the file: a time slice's frames sit beside its events.
+    assert min(images) < max(events) and min(events) < max(images)
 
 
 class _RawEventCamera(Backend):

@@ -268,16 +268,18 @@ def test_a_schema_damaged_in_every_copy_is_not_written_undecodable(session, tmp_
     # only a damaged copy (no CRC outside chunks), and the recovered file could not be decoded.
     path, chunks = session
     data = bytearray(path.read_bytes())
+    holders = []  # each lane's first chunk defines the schemas (drivers/session/writer.py)
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
         for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
             f.seek(ci.chunk_start_offset + 9)
             if any(isinstance(r, Schema) and r.name == "sensor_msgs/msg/Image"
                    for r in breakup_chunk(Chunk.read(ReadDataStream(f)))):
-                holder = ci
-                break
-    middle = holder.chunk_start_offset + holder.chunk_length // 2
-    data[middle:middle + 64] = bytes(64)
+                holders.append(ci)
+    assert holders
+    for holder in holders:
+        middle = holder.chunk_start_offset + holder.chunk_length // 2
+        data[middle:middle + 64] = bytes(64)
     at = data.index(b"uint32 height", summary.chunk_indexes[-1].chunk_start_offset)  # the summary's copy
     data[at + 12] ^= 0x01  # "height" -> "heighu": still parses, no longer decodes as an Image
     bad, fixed = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
@@ -286,5 +288,7 @@ def test_a_schema_damaged_in_every_copy_is_not_written_undecodable(session, tmp_
     assert any("sensor_msgs/msg/Image" in r and "replaced" in r for r in report.lost_records), report.summary()
     with SessionReader(fixed) as s:
         frames = list(s.frames())
-    untouched_images = [m for a, b, ms in chunks if not a <= middle < b for m in ms if m[0] == "/rs/image"]
+    damaged = [h.chunk_start_offset + h.chunk_length // 2 for h in holders]
+    untouched_images = [m for a, b, ms in chunks if not any(a <= d < b for d in damaged) for m in ms
+                        if m[0] == "/rs/image"]
     assert len(frames) >= len(untouched_images) - 1 and all(f.image.size for f in frames)

@@ -130,3 +130,25 @@ def test_rig_simulate_takes_the_sync_box_and_rig_record_keeps_its_own():
     record = parser.parse_args(["record", "--rs", "sim", "--ev", "sim", "--out", "x.mcap", "--duration", "1",
                                 "--sync-box"])
     assert record.sync_box is True and sim_config_from_args(record).sync.sync_box == "off"  # the real box
+
+
+def test_calibration_and_correction_give_one_session_the_same_clock(tmp_path):
+    # No wire, a sync box, and a calibration clock from another recording: `rig correct` re-syncs the session.
+    # It reads the session through calibration's loader, so the box's edges are markers there too (exact
+    # pairs), not stray trigger edges that leave it the content's milliseconds.
+    from calib.session_sync import session_clock
+    from inference.dataset import true_calibration
+
+    config = _rig("both", 23.0, 5)
+    path = tmp_path / "boxed.mcap"
+    simulate_session(path, config, SECONDS, truth_per_frame=0)
+    data = cal.load_session_data(path)
+    calibrated = cal.calibrate_sync(data)
+    stale = dataclasses.replace(true_calibration(SimRig(config)), clock_offset_us=1e6)  # another recording's clock
+    with SessionReader(path) as session:
+        resynced, record = session_clock(session, stale)
+    assert record["source"] == "session content (sync markers)"
+    assert len(data.markers) == 2 and calibrated.method == SyncMethod.MARKERS
+    t_event = np.linspace(data.markers[0].event_us, data.markers[-1].event_us, 9)  # the whole session
+    own = calibrated.scale * t_event + calibrated.offset_us
+    assert np.abs(resynced.event_time_to_rs_us(t_event) - own).max() < 1.0

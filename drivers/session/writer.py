@@ -335,20 +335,26 @@ class _ParallelChunkWriter(McapWriter):
             self._lanes[lane] = builder
         self._Writer__chunk_builder = builder
 
-    def _finalize_other_lanes(self) -> None:
+    def _Writer__maybe_finalize_chunk(self) -> None:  # noqa: N802 - overrides mcap's private size check
+        builder = self._Writer__chunk_builder
+        if builder and builder.count > self._Writer__chunk_size:
+            self._finalize_lanes()
+
+    def _finalize_lanes(self) -> None:
+        """Close every lane's chunk, the current one last: when one lane fills a chunk the others close theirs
+        too, so a killed recorder loses no more of a slow lane (frames) than of the fast one (events)."""
         current = self._Writer__chunk_builder
-        for builder in self._lanes.values():
-            if builder is not current:
-                self._Writer__chunk_builder = builder
-                self._Writer__finalize_chunk()
+        for builder in [b for b in self._lanes.values() if b is not current] + [current]:
+            self._Writer__chunk_builder = builder
+            self._Writer__finalize_chunk()
         self._Writer__chunk_builder = current
 
     def flush(self) -> None:
-        self._finalize_other_lanes()
+        self._finalize_lanes()
         super().flush()
 
     def finish(self) -> None:
-        self._finalize_other_lanes()
+        self._finalize_lanes()
         super().finish()
 
     def _Writer__finalize_chunk(self) -> None:  # noqa: N802 - overrides mcap's private chunk step
