@@ -88,13 +88,14 @@ def read_session_data(session, *, progress=None, head_frames: int | None = None,
     """
     from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE
     from drivers.session import messages
+    from drivers.session.header import SessionHeader
     from drivers.session.stream import SessionStream
 
     stream = SessionStream(session)
     frames = list(stream.frames(0) if head_frames is None else itertools.islice(stream.frames(0), head_frames))
     total = session.topic_counts().get(messages.EVENTS_TOPIC, 0)
     # An imported capture's "host" times are sensor times (rig import says so in its metadata): no common clock.
-    host_clock = session.metadata().get("rig", {}).get("kind") != "imported"
+    host_clock = SessionHeader.read(session).host_clock
     host_end = max((f.host_time_ns for f in frames), default=0) + int(HEAD_EVENTS_AFTER_S * 1e9)
     kept, triggers, packet_host, packet_end, size, rising = [], [], [], [], None, 0
     for k, d in enumerate(stream.packets_from(-np.inf), 1):

@@ -5,7 +5,7 @@ One versioned JSON file. Fixed keys other programs rely on:
 * `version` (integer), `rs_size` and `event_size` ([width, height]);
 * `homography_event_to_rs`: 3x3 row-major, event pixel (x, y, 1) -> RS pixel, mirror flip included;
 * `clock`: `scale` and `offset_us` with t_rs = scale * t_event + offset_us (microseconds: the project's one
-  clock model, `drivers.sim.clock.EventToRSClock`);
+  clock model, `drivers.clock.EventToRSClock`);
 * `line_time_us`.
 
 More keys are kept: `exposure_us`, `row0_offset_us`, `residuals`, `sources`, `source_session`, ...
@@ -30,8 +30,8 @@ import cv2
 import numpy as np
 
 from calib.errors import CalibrationError
+from drivers.clock import EventToRSClock
 from drivers.events import EVENT_DTYPE
-from drivers.sim.clock import EventToRSClock
 
 __all__ = ["CALIBRATION_VERSION", "SCHEMA", "Calibration", "Rule", "load", "save", "validate"]
 

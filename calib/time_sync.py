@@ -20,7 +20,7 @@ from enum import StrEnum
 import numpy as np
 
 from calib.errors import CalibrationError
-from drivers.sim.clock import EventToRSClock
+from drivers.clock import EventToRSClock
 
 __all__ = ["SyncMethod", "SyncResult", "refine_sync_per_pixel", "sync_from_bands", "sync_from_content",
            "sync_from_host_clock", "sync_from_triggers"]

@@ -18,10 +18,10 @@ import types
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from enum import StrEnum
 from pathlib import Path
 
-from drivers.errors import RigError
+from drivers.errors import RigError, first_line
+from drivers.vocabulary import Role
 
 __all__ = ["BACKENDS", "BackendError", "BackendKind", "OpenContext", "Role", "backend_options", "known_specs",
            "load_rig_config", "open_source", "option_names", "parse_spec", "register", "sim_tables"]
@@ -29,11 +29,6 @@ __all__ = ["BACKENDS", "BackendError", "BackendKind", "OpenContext", "Role", "ba
 
 class BackendError(RigError):
     """An unknown backend spec, a backend used in the wrong role, or a bad rig.toml setting."""
-
-
-class Role(StrEnum):
-    RS = "rs"
-    EVENTS = "ev"
 
 
 @dataclass
@@ -114,7 +109,7 @@ def parse_spec(spec: str, role: Role | str) -> tuple[BackendKind, str | None]:
     if kind is None:
         raise BackendError(f"unknown backend {spec!r}; known: {known_specs()}")
     if role not in kind.roles:
-        other = ", ".join(f"--{r.value}" for r in kind.roles)
+        other = ", ".join(_ROLE_FLAGS[r] for r in kind.roles)
         raise BackendError(f"{kind.name} is {_role_words(kind.roles[0])} backend: use it with {other}")
     if kind.arg_required and not arg:
         raise BackendError(f"{kind.name} needs a {kind.arg.lower()}: {kind.name}:{kind.arg}")
@@ -125,7 +120,7 @@ def parse_spec(spec: str, role: Role | str) -> tuple[BackendKind, str | None]:
 
 def open_source(spec: str, role: Role | str, *, config: Mapping | None = None, where: str = "rig config",
                 context: OpenContext | None = None):
-    """A frame source (role rs) or event source (role ev), not yet opened.
+    """A frame source (role rs) or event source (role events; "ev" reads too), not yet opened.
 
     Args:
         spec: e.g. "sim", "replay:session.mcap", "lucid:223400123".
@@ -200,7 +195,7 @@ def load_rig_config(path: str | Path) -> dict:
     except UnicodeDecodeError:
         raise BackendError(f"{path}: not a text file") from None
     except tomllib.TOMLDecodeError as error:
-        raise BackendError(f"{path}: not valid TOML: {str(error).splitlines()[0]}") from None
+        raise BackendError(f"{path}: not valid TOML: {first_line(error)}") from None
     for name in _LIVE_TABLES:
         if name in data:
             backend_options(name, data[name], str(path))
@@ -236,6 +231,10 @@ def _type_problem(value: object, hint: object) -> str:
             return ""
         return f"a table of {_type_problem(object(), value_type).split(' ', 1)[1]} values"
     raise TypeError(f"options field annotation {hint!r} is not supported")
+
+
+# The `rig record` flag that takes each role's spec, for the advice in a wrong-role error.
+_ROLE_FLAGS = {Role.RS: "--rs", Role.EVENTS: "--ev"}
 
 
 def _role_words(role: Role) -> str:

@@ -50,7 +50,15 @@ class TruncatedDataWarning(UserWarning):
     """A file ended mid-record: every complete event was kept, the tail bytes were not."""
 
 
-def first_line(error: BaseException) -> str:
-    """An SDK exception as one line (its first), or its type name when it says nothing."""
-    text = str(error).strip() or type(error).__name__
-    return text.splitlines()[0]
+def first_line(error: BaseException, limit: int | None = None, *, typed: bool = False) -> str:
+    """An exception as one line: its message's first, cut to `limit` characters; its type name when it says nothing.
+
+    `typed` puts the type name in front ("KeyError: 'x'"), for errors of other libraries whose type says what
+    went wrong; the one helper that every "cannot read X (reason)" message uses.
+    """
+    text = str(error).strip()
+    line = text.splitlines()[0].strip()[:limit] if text else ""
+    name = type(error).__name__
+    if typed:
+        return f"{name}: {line}" if line else name
+    return line or name

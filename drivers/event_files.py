@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.codecs import codec_named
 from drivers.dat import decode_dat
 from drivers.errors import DecodeError, TruncatedDataWarning
 from drivers.events import EventData, empty_events, empty_triggers
@@ -60,7 +61,7 @@ def _warn_truncated(path: Path, kept: int, trailing: int) -> None:
 
 
 def _decoder_for(header: RawHeader) -> StreamDecoder:
-    return StreamDecoder(header.encoding, header.width, header.height, header.endianness)
+    return codec_named(header.encoding).decoder(header.width, header.height, header.endianness)
 
 
 def read_events(path: str | os.PathLike) -> EventData:

@@ -45,7 +45,10 @@ class ReadoutDirection(StrEnum):
 
 
 class EventEncoding(StrEnum):
-    """Raw event stream formats; the values are what sessions store (`/events` encoding field)."""
+    """Raw event stream formats; the values are what sessions store (`/events` encoding field).
+
+    Each member's names, word size, decoder, encoder and counter: its entry in `drivers.codecs.CODECS`.
+    """
 
     EVT2 = "evt2"
     EVT21 = "evt21"
@@ -166,12 +169,12 @@ class DecodedPacket:
 
 def decode_packets(packets: Iterable[EventPacket]) -> Iterator[DecodedPacket]:
     """Decode a packet stream in order, yielding each packet with its CD and trigger arrays."""
-    from drivers.stream_decoder import StreamDecoder  # numba-compiled: imported where events are decoded
+    from drivers.codecs import CODECS  # its decoders are numba-compiled: imported where events are decoded
 
-    decoder: StreamDecoder | None = None
+    decoder = None
     for packet in packets:
         if decoder is None:
-            decoder = StreamDecoder(packet.encoding.upper(), packet.width, packet.height)
+            decoder = CODECS[packet.encoding].decoder(packet.width, packet.height)
         cd, triggers = decoder.decode(packet.data)
         yield DecodedPacket(packet, cd, triggers)
 

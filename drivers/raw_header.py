@@ -12,12 +12,12 @@ from __future__ import annotations
 import datetime as _dt
 from dataclasses import dataclass, field
 
+from drivers.codecs import CODECS, NAMES, WRITABLE, codec_named
 from drivers.errors import DecodeError
 
-__all__ = ["ENCODINGS", "RawHeader", "format_raw_header", "is_event_file", "parse_raw_header"]
+__all__ = ["RawHeader", "format_raw_header", "is_event_file", "parse_raw_header"]
 
-ENCODINGS = ("EVT3", "EVT2", "EVT21")
-_LEGACY_EVT = {"2.0": "EVT2", "2.1": "EVT21", "3.0": "EVT3"}
+_LEGACY_EVT = {c.evt: c.name for c in CODECS.values()}  # "3.0" -> "EVT3"
 _PROPHESEE = "Prophesee"
 # OpenEB: EVT 2.1 files from Prophesee systems older than EVK2 Saphir (0x37) default to the
 # swapped-halves ("legacy") word order.
@@ -141,8 +141,8 @@ def parse_raw_header(data: bytes, source: object = None) -> RawHeader:
     else:
         raise DecodeError(source, "header has no 'format' or 'evt' key and no known system_ID: "
                                   "cannot tell the event encoding")
-    if encoding not in ENCODINGS:
-        raise DecodeError(source, f"unsupported event encoding {encoding!r} (known: {', '.join(ENCODINGS)})")
+    if codec_named(encoding) is None:
+        raise DecodeError(source, f"unsupported event encoding {encoding!r} (known: {', '.join(NAMES)})")
 
     width = _to_int(options.get("width"), "width", source)
     height = _to_int(options.get("height"), "height", source)
@@ -175,12 +175,13 @@ def parse_raw_header(data: bytes, source: object = None) -> RawHeader:
 
 def format_raw_header(encoding: str, width: int, height: int, extra: dict[str, str] | None = None) -> bytes:
     """A header Metavision accepts: sorted `% key value` lines, modern and legacy keys, `% end`."""
-    if encoding not in ("EVT3", "EVT2"):
-        raise ValueError(f"format_raw_header: can only write EVT3 or EVT2, not {encoding!r}")
+    entry = codec_named(encoding)
+    if entry is None or not entry.writable:
+        raise ValueError(f"format_raw_header: can only write {' or '.join(WRITABLE)}, not {encoding!r}")
     fields = {
         "camera_integrator_name": _PROPHESEE,
         "date": _dt.datetime.now().strftime("%Y-%m-%d %H:%M:%S"),
-        "evt": {"EVT3": "3.0", "EVT2": "2.0"}[encoding],
+        "evt": entry.evt,
         "format": f"{encoding};height={height};width={width}",
         "geometry": f"{width}x{height}",
         # Metavision hands a file to the Prophesee plugin by this name.

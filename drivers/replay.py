@@ -14,12 +14,14 @@ from pathlib import Path
 
 from drivers.interface import Backend, DeviceInfo, EventPacket, RSFrame
 from drivers.pacing import check_factor, host_paced
+from drivers.session.header import SessionHeader
+from drivers.vocabulary import Role
 
 __all__ = ["ReplayEventSource", "ReplayFrameSource", "open_replay_source"]
 
 
 class _Replay(Backend):
-    role = ""
+    role: Role  # which `devices` entry of the session describes this source
 
     def __init__(self, path: str | os.PathLike, *, pace: float | None = None) -> None:
         from drivers.session.reader import (
@@ -31,9 +33,8 @@ class _Replay(Backend):
         self._reader_type = SessionReader
         self._reader = None
         with SessionReader(self.path) as reader:  # fail early, with the file's own message
-            devices = reader.metadata().get("devices", {})
+            dev = SessionHeader.read(reader).device(self.role)
             encoding = self._encoding(reader)
-        dev = devices.get(self.role, {}) if isinstance(devices, dict) else {}
         self.info = DeviceInfo(model=str(dev.get("model", "unknown")), serial=str(dev.get("serial", "")),
                                width=int(dev.get("width", 0)), height=int(dev.get("height", 0)), backend="replay",
                                encoding=encoding, extra={"file": str(self.path)})
@@ -55,7 +56,7 @@ class _Replay(Backend):
 class ReplayFrameSource(_Replay):
     """RS frames of a session file."""
 
-    role = "rs"
+    role = Role.RS
 
     def frames(self) -> Iterator[RSFrame]:
         self._start_pass("frames")
@@ -63,9 +64,9 @@ class ReplayFrameSource(_Replay):
 
 
 class ReplayEventSource(_Replay):
-    """Raw EVT 3.0 packets of a session file."""
+    """Raw EVT packets of a session file, in the encoding they were stored in."""
 
-    role = "events"
+    role = Role.EVENTS
 
     def _encoding(self, reader):  # noqa: ANN202
         packets = reader.packets()
@@ -80,6 +81,6 @@ class ReplayEventSource(_Replay):
         return host_paced(self._reader.packets(), self.pace)
 
 
-def open_replay_source(arg: str, role: str, options: None, context) -> ReplayFrameSource | ReplayEventSource:
+def open_replay_source(arg: str, role: Role | str, options: None, context) -> ReplayFrameSource | ReplayEventSource:
     """The registry's `replay:PATH` backend (`drivers.backends`)."""
-    return (ReplayFrameSource if role == "rs" else ReplayEventSource)(arg)
+    return (ReplayFrameSource if Role(role) is Role.RS else ReplayEventSource)(arg)

@@ -11,15 +11,18 @@ from __future__ import annotations
 import numpy as np
 
 from drivers import evt2, evt3
+from drivers.codecs import NAMES, Codec, codec_named
 from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE, empty_events, empty_triggers
-from drivers.raw_header import ENCODINGS
 
 __all__ = ["StreamDecoder", "count_events"]
 
-_WORD = {"EVT3": np.dtype("<u2"), "EVT2": np.dtype("<u4"), "EVT21": np.dtype("<u4")}
-_WORD_BYTES = {"EVT3": 2, "EVT2": 4, "EVT21": 8}
-# First guess at events per word; kernels stop short of a full buffer and we continue.
-_EXPECTED_EVENTS_PER_WORD = {"EVT3": 1, "EVT2": 1, "EVT21": 4}
+
+
+def _entry(encoding: str, who: str) -> Codec:
+    entry = codec_named(encoding)
+    if entry is None:
+        raise ValueError(f"{who}: unknown encoding {encoding!r} (known: {', '.join(NAMES)})")
+    return entry
 
 
 def count_events(data: bytes | memoryview, encoding: str, endianness: str = "little") -> int:
@@ -28,10 +31,9 @@ def count_events(data: bytes | memoryview, encoding: str, endianness: str = "lit
     For statistics and progress (the recorder counts every packet with it): a trailing partial word is
     ignored, and so are geometry and the start-at-time-high rule, so it can exceed the decoded count slightly.
     """
-    if encoding not in ENCODINGS:
-        raise ValueError(f"count_events: unknown encoding {encoding!r} (known: {', '.join(ENCODINGS)})")
-    whole = len(data) // _WORD_BYTES[encoding] * _WORD_BYTES[encoding]
-    words = np.frombuffer(data, _WORD[encoding], count=whole // _WORD[encoding].itemsize)
+    entry = _entry(encoding, "count_events")
+    whole = len(data) // entry.word_bytes * entry.word_bytes
+    words = np.frombuffer(data, entry.word_dtype, count=whole // entry.word_dtype.itemsize)
     if encoding == "EVT3":
         return int(evt3.count_evt3_events(words))
     if encoding == "EVT2":
@@ -49,15 +51,14 @@ class StreamDecoder:
     """
 
     def __init__(self, encoding: str, width: int, height: int, endianness: str = "little") -> None:
-        if encoding not in ENCODINGS:
-            raise ValueError(f"StreamDecoder: unknown encoding {encoding!r} (known: {', '.join(ENCODINGS)})")
+        self._codec = _entry(encoding, "StreamDecoder")
         if endianness not in ("little", "legacy"):
             raise ValueError(f"StreamDecoder: endianness must be 'little' or 'legacy', not {endianness!r}")
         self.encoding = encoding
         self.width = int(width)
         self.height = int(height)
         self.legacy = endianness == "legacy"
-        self.word_bytes = _WORD_BYTES[encoding]
+        self.word_bytes = self._codec.word_bytes
         self._state = evt3.new_state() if encoding == "EVT3" else evt2.new_state()
         self._tail = b""
         self.dropped = 0
@@ -99,7 +100,7 @@ class StreamDecoder:
         n_words = usable // self.word_bytes
         if n_words == 0:
             return empty_events(), empty_triggers()
-        dtype = _WORD[self.encoding]
+        dtype = self._codec.word_dtype
         words = np.frombuffer(data, dtype, count=usable // dtype.itemsize)
         if not words.flags.aligned:
             words = words.copy()
@@ -108,7 +109,7 @@ class StreamDecoder:
     def _run(self, words: np.ndarray, n_words: int) -> tuple[np.ndarray, np.ndarray]:
         cd_parts, tr_parts = [], []
         start = 0
-        cap_cd = n_words * _EXPECTED_EVENTS_PER_WORD[self.encoding] + 64
+        cap_cd = n_words * self._codec.events_per_word + 64
         cap_tr = n_words // 16 + 64
         while start < n_words:
             # Kernels write whole uint64 words into the record buffers (see evt3.decode_evt3_words).
@@ -127,7 +128,7 @@ class StreamDecoder:
             cd_parts.append(cd_raw.view(EVENT_DTYPE)[:n_cd])
             tr_parts.append(tr_raw.view(TRIGGER_DTYPE)[:n_tr])
             remaining = n_words - start
-            cap_cd = remaining * _EXPECTED_EVENTS_PER_WORD[self.encoding] * 3 + 64
+            cap_cd = remaining * self._codec.events_per_word * 3 + 64
             cap_tr = remaining + 64 if n_tr == cap_tr else cap_tr
         cd_out = cd_parts[0] if len(cd_parts) == 1 else np.concatenate(cd_parts)
         tr_out = tr_parts[0] if len(tr_parts) == 1 else np.concatenate(tr_parts)

@@ -10,12 +10,11 @@ from __future__ import annotations
 import numpy as np
 
 from drivers import evt2, evt3
+from drivers.codecs import WRITABLE, codec_named
 from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE, empty_triggers
 
-__all__ = ["WRITABLE_ENCODINGS", "StreamEncoder", "as_event_array"]
+__all__ = ["StreamEncoder", "as_event_array"]
 
-WRITABLE_ENCODINGS = ("EVT3", "EVT2")
-_MAX_TRIGGER_ID = {"EVT3": 15, "EVT2": 31}
 
 
 def as_event_array(events: np.ndarray, dtype: np.dtype, what: str) -> np.ndarray:
@@ -42,11 +41,13 @@ class StreamEncoder:
     """
 
     def __init__(self, encoding: str = "EVT3", *, width: int, height: int) -> None:
-        if encoding not in WRITABLE_ENCODINGS:
-            raise ValueError(f"StreamEncoder: can write {', '.join(WRITABLE_ENCODINGS)}, not {encoding!r}")
+        entry = codec_named(encoding)
+        if entry is None or not entry.writable:
+            raise ValueError(f"StreamEncoder: can write {', '.join(WRITABLE)}, not {encoding!r}")
         if not (0 < width <= 2048 and 0 < height <= 2048):
             raise ValueError(f"StreamEncoder: geometry {width}x{height} must be within 1..2048")
         self.encoding = encoding
+        self.max_trigger_id = entry.max_trigger_id
         self.width = int(width)
         self.height = int(height)
         self._state = evt3.new_encoder_state() if encoding == "EVT3" else evt2.new_encoder_state()
@@ -87,7 +88,7 @@ class StreamEncoder:
         if len(triggers):
             if not np.isin(triggers["p"], (0, 1)).all():
                 raise ValueError("trigger polarity must be 0 (falling) or 1 (rising)")
-            top = _MAX_TRIGGER_ID[self.encoding]
+            top = self.max_trigger_id
             if int(triggers["id"].min()) < 0 or int(triggers["id"].max()) > top:
                 raise ValueError(f"{self.encoding} trigger channel ids must be within 0..{top}")
         for name, arr in (("cd", cd), ("triggers", triggers)):

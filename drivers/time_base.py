@@ -22,11 +22,13 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from drivers.codecs import CODECS, codec_named
+
 __all__ = ["TIME_BASE_PERIOD_US", "TimeBaseTracker", "UNKNOWN"]
 
 UNKNOWN = 0  # no TIME_HIGH yet, or the packet starts mid-word: a reader starts at an earlier packet
 # How far past its time base a packet's first events can lie: one TIME_HIGH step (4096 us in EVT 3.0).
-TIME_BASE_PERIOD_US = {"EVT3": 1 << 12, "EVT2": 1 << 6, "EVT21": 1 << 6}
+TIME_BASE_PERIOD_US = {c.name: c.time_high_us for c in CODECS.values()}
 
 _EVT3_HALF_RANGE = 2048
 _EVT2_HIGH_MASK = (1 << 28) - 1
@@ -77,10 +79,11 @@ class TimeBaseTracker:
     """
 
     def __init__(self, encoding: str, endianness: str = "little") -> None:
-        if encoding not in TIME_BASE_PERIOD_US:
+        entry = codec_named(encoding)
+        if entry is None:
             raise ValueError(f"TimeBaseTracker: unknown encoding {encoding!r}")
         self.encoding = encoding
-        self._word = {"EVT3": 2, "EVT2": 4, "EVT21": 8}[encoding]
+        self._word = entry.word_bytes
         self._hi_index = 0 if endianness == "legacy" else 1  # EVT 2.1: which 32-bit half holds the type
         self._started = False
         self._loops = 0

@@ -78,7 +78,7 @@ def export_pt2(model: EvUnroll, out: Path) -> Path:
 
 def _why(error: BaseException) -> str:
     """A torch error as one short clause (its messages run to many lines)."""
-    return f"{type(error).__name__}: {first_line(error)[:200]}"
+    return first_line(error, 200, typed=True)
 
 
 def _existing(path: Path) -> Path:

@@ -26,7 +26,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from drivers.errors import RigError
+from drivers.errors import RigError, first_line
 from drivers.session import messages
 
 __all__ = ["Bag", "BagError", "BagTopic"]
@@ -83,8 +83,8 @@ def _storage_files(path: Path) -> tuple[list[Path], str, dict[str, int]]:
         fmt = str(info.get("compression_format") or "").lower()
         counts = _yaml_counts(info)
     except (OSError, UnicodeDecodeError, YAMLError, KeyError, TypeError, ValueError) as error:
-        raise BagError(f"{yaml_path}: not a readable rosbag2 metadata file ({type(error).__name__}: "
-                       f"{str(error).splitlines()[0][:100] if str(error) else ''})") from None
+        raise BagError(f"{yaml_path}: not a readable rosbag2 metadata file "
+                       f"({first_line(error, 100, typed=True)})") from None
     mode = "" if mode == "none" else mode
     if mode and fmt != "zstd":
         raise BagError(f"{yaml_path}: compression format {fmt!r} is not supported (rosbag2 writes zstd)")
@@ -135,8 +135,7 @@ def _sqlite_counts(storage: Path, file: Path) -> dict[str, int]:
                 else:
                     orphans += n
     except sqlite3.Error as error:
-        raise BagError(f"{file}: truncated or corrupt (SQLite cannot check it: "
-                       f"{str(error).splitlines()[0][:100] if str(error) else type(error).__name__})") from None
+        raise BagError(f"{file}: truncated or corrupt (SQLite cannot check it: {first_line(error, 100)})") from None
     # rosbag2 removes a topic only when it fails to subscribe, before any message: a row naming no topic is a
     # damaged one (SQLite's check passes a flipped topic_id), and no reader finds it on any topic.
     if orphans:
@@ -369,7 +368,7 @@ _MAGICS = (messages.MCAP_MAGIC, b"SQLite format 3\x00")
 
 
 def _file_error(file: Path, error: Exception, where: str = "") -> BagError:
-    detail = str(error).splitlines()[0] if str(error) else type(error).__name__
+    detail = first_line(error)
     detail = detail.replace(f"{file}: ", "").replace(str(file), "the file")[:100]
     try:
         with open(file, "rb") as f:

@@ -32,11 +32,10 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 
+from drivers.codecs import CODECS
 from drivers.errors import RigError
-from drivers.interface import EventPacket, ReadoutDirection, RSFrame
+from drivers.interface import EventEncoding, EventPacket, ReadoutDirection, RSFrame
 from drivers.session import messages
-from drivers.stream_decoder import StreamDecoder
-from drivers.stream_encoder import StreamEncoder
 from rig.bag_reader import Bag
 
 __all__ = ["EVENT_TYPES", "IMAGE_TYPES", "READOUT_TYPE", "STAMPS", "FrameTiming", "bag_frames", "bag_packets"]
@@ -50,7 +49,9 @@ READOUT_TYPE = messages.READOUT_TYPE
 # write), the middle of the frame's exposure span, or its end (the last row's exposure end).
 STAMPS = ("start", "middle", "end")
 
-_EVENT_ENCODINGS = {"evt3": "EVT3", "evt2": "EVT2", "evt21": "EVT21"}
+# event_camera_msgs names encodings as sessions do ("evt3"): exactly the `EventEncoding` values.
+_EVENT_ENCODINGS = {c.encoding.value: c for c in CODECS.values()}
+_EVT3 = CODECS[EventEncoding.EVT3]
 _ALIASES = {"8UC1": "mono8", "16UC1": "mono16", "bgr8": "rgb8", "rgba8": "rgb8", "bgra8": "rgb8"}
 _RAW_ENCODINGS = ("mono8", "mono16", "rgb8", "bgr8", "rgba8", "bgra8", "8UC1", "16UC1")
 _RGB_ORDER = {"bgr8": [2, 1, 0], "rgba8": [0, 1, 2], "bgra8": [2, 1, 0]}  # channels to keep, as R, G, B
@@ -210,15 +211,15 @@ def bag_packets(bag: Bag, topic: str) -> Iterator[EventPacket]:
             raise BagImportError(f"{bag.path}: {topic} message {k} is encoded {msg.encoding!r}, "
                                  f"the stream before it {encoding!r}")
         data = bytes(msg.events)
-        if encoding != "evt3":
-            decoder = decoder or StreamDecoder(_EVENT_ENCODINGS[encoding], msg.width, msg.height)
-            encoder = encoder or StreamEncoder("EVT3", width=msg.width, height=msg.height)
+        if _EVENT_ENCODINGS[encoding] is not _EVT3:
+            decoder = decoder or _EVENT_ENCODINGS[encoding].decoder(msg.width, msg.height)
+            encoder = encoder or _EVT3.encoder(msg.width, msg.height)
             cd, triggers = decoder.decode(data)
             try:
                 data = encoder.encode(cd, triggers)
             except ValueError as error:
                 raise BagImportError(f"{bag.path}: {topic} message {k}: cannot re-encode {encoding} as "
-                                     f"EVT 3.0: {error}") from None
+                                     f"{_EVT3.label}: {error}") from None
         yield EventPacket(data=data, seq=int(msg.seq), width=int(msg.width), height=int(msg.height),
                           host_time_ns=_packet_host_ns(messages.stamp_ns(msg.header.stamp), log_ns),
-                          encoding="evt3")
+                          encoding=_EVT3.encoding)

@@ -22,13 +22,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from drivers.codecs import CODECS, codec
 from drivers.errors import RigError, SessionError
 from drivers.event_files import iter_events, read_raw_header
-from drivers.interface import EventPacket, RSFrame
+from drivers.interface import EventEncoding, EventPacket, RSFrame
 from drivers.session import messages
+from drivers.session.header import SessionHeader
 from drivers.session.writer import SessionWriter
-from drivers.stream_decoder import StreamDecoder
-from drivers.stream_encoder import StreamEncoder
 from rig.bag_reader import STORAGE_SUFFIXES, Bag
 from rig.import_bag import EVENT_TYPES, IMAGE_TYPES, READOUT_TYPE, FrameTiming, bag_frames, bag_packets
 
@@ -38,6 +38,7 @@ __all__ = ["frame_timing", "import_session"]
 Progress = Callable[[int, int | None, str], None]
 _PACKET_BYTES = 1 << 16
 _CSV_COLUMNS = ("frame", "exposure_start_us", "exposure_us", "line_time_us")
+_EVT3 = CODECS[EventEncoding.EVT3]  # what sessions store: IMX636's own words, or others re-encoded
 
 
 class CaptureImportError(RigError):
@@ -105,7 +106,7 @@ def _raw_or_dat_packets(path: Path) -> Iterator[EventPacket]:
     suffix = path.suffix.lower()
     if suffix != ".dat":
         header = read_raw_header(path)
-        if header.encoding == "EVT3":
+        if codec(header.encoding) is _EVT3:
             # Keep the sensor's words untouched, cut at word boundaries.
             with open(path, "rb") as f:
                 f.seek(header.data_offset)
@@ -113,21 +114,21 @@ def _raw_or_dat_packets(path: Path) -> Iterator[EventPacket]:
                 tail = b""
                 while chunk := f.read(_PACKET_BYTES):
                     data = tail + chunk
-                    usable = len(data) - len(data) % 2
+                    usable = len(data) - len(data) % _EVT3.word_bytes
                     data, tail = data[:usable], data[usable:]
                     yield EventPacket(data=data, seq=seq, width=header.width, height=header.height,
-                                      encoding="evt3")
+                                      encoding=_EVT3.encoding)
                     seq += 1
             return
     encoder = None
     for seq, chunk in enumerate(iter_events(path, chunk_bytes=_PACKET_BYTES)):
-        encoder = encoder or StreamEncoder("EVT3", width=chunk.width, height=chunk.height)
+        encoder = encoder or _EVT3.encoder(chunk.width, chunk.height)
         try:
             data = encoder.encode(chunk.cd, chunk.triggers)
         except ValueError as error:
-            raise CaptureImportError(f"{path}: cannot re-encode as EVT 3.0: {error}") from None
+            raise CaptureImportError(f"{path}: cannot re-encode as {_EVT3.label}: {error}") from None
         yield EventPacket(data=data, seq=seq, width=chunk.width, height=chunk.height,
-                          encoding="evt3")
+                          encoding=_EVT3.encoding)
 
 
 def _event_packets(path: Path, topic: str | None = None) -> Iterator[EventPacket]:
@@ -256,7 +257,7 @@ def _write(out: Path, frames: Iterator[RSFrame] | None, packets: Iterator[EventP
     writer = SessionWriter(partial, compression=compression)
     counts = {"frames": 0, "event_packets": 0, "events": 0}
     try:
-        writer.add_metadata("rig", rig_record)
+        SessionHeader(rig=rig_record).write(writer)
         for frame in frames or ():
             writer.write_frame(frame)
             counts["frames"] += 1
@@ -264,7 +265,7 @@ def _write(out: Path, frames: Iterator[RSFrame] | None, packets: Iterator[EventP
         decoder, last_us = None, 0
         for packet in packets or ():
             # Decoding gives the exact count and, for files without host times, a log time.
-            decoder = decoder or StreamDecoder("EVT3", packet.width, packet.height)
+            decoder = decoder or codec(packet.encoding).decoder(packet.width, packet.height)
             cd, triggers = decoder.decode(packet.data)
             last_us = max([last_us, *cd["t"][-1:].tolist(), *triggers["t"][-1:].tolist()])
             counts["events"] += len(cd)
@@ -274,7 +275,7 @@ def _write(out: Path, frames: Iterator[RSFrame] | None, packets: Iterator[EventP
         if counts["frames"] == 0 and counts["event_packets"] == 0:
             raise CaptureImportError(f"{rig_record['events_from'] or rig_record['frames_from']}: "
                                      "no frames and no event packets to import")
-        writer.add_metadata("recording", {"imported": counts})
+        SessionHeader(recording={"imported": counts}).write(writer)  # known only now: after the last message
         writer.finish()
         partial.replace(out)
     except BaseException as error:  # Ctrl-C and bugs too: a failed import leaves no OUT.partial behind

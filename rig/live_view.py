@@ -325,8 +325,7 @@ def _time_range(cd: np.ndarray, triggers: np.ndarray) -> tuple[int, int]:
 
 def _warm_decoders() -> None:
     """Load the numba decoders of every encoding (a compile holds the GIL the writer thread needs)."""
-    from drivers.raw_header import ENCODINGS
-    from drivers.stream_decoder import StreamDecoder
+    from drivers.codecs import CODECS
 
-    for encoding in ENCODINGS:
-        StreamDecoder(encoding, 1, 1).decode(bytes(8))
+    for entry in CODECS.values():
+        entry.decoder(1, 1).decode(bytes(8))

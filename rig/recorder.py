@@ -23,9 +23,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from drivers.codecs import codec
 from drivers.interface import EventPacket, EventSource, FrameSource, RSFrame
+from drivers.session.header import SessionHeader
 from drivers.session.writer import COMPRESSIONS, SessionWriter
-from drivers.stream_decoder import count_events
 
 __all__ = ["RecordingResult", "RecordingStatus", "StreamStats", "record"]
 
@@ -332,7 +333,7 @@ def _finish_file(writer: SessionWriter, result: RecordingResult, degrader: _Degr
     try:
         writer.flush()  # the last chunk counts in the compression report
         result.compression = degrader.report(time.monotonic())
-        writer.add_metadata("recording", result.to_dict())
+        SessionHeader(recording=result.to_dict()).write(writer)  # the header's last record: known only now
         writer.finish()
     except OSError as err:
         result.error = result.error or f"cannot finish {writer.path}: {err.strerror or err}"
@@ -395,7 +396,7 @@ def _write(writer: SessionWriter, stream: _Stream, item: object) -> int:
     elif isinstance(item, EventPacket):
         writer.write_packet(item)
         stream.stats.bytes += len(item.data)
-        stream.stats.events += count_events(item.data, item.encoding.upper())  # EVT 2.x cameras too
+        stream.stats.events += codec(item.encoding).count(item.data)  # each packet by its own encoding
         stream.stats.last_host_ns = item.host_time_ns
     else:
         image, rs_time_ns, log_time_ns = item

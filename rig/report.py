@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from calib.calibration import load as load_calibration
+from drivers.session.header import SessionHeader
 from drivers.session.reader import SessionReader
 
 __all__ = ["build_report", "file_digest", "render_report"]
@@ -80,11 +81,11 @@ def _sim_truth_errors(session: Path, calibration) -> dict | None:
     from rig.demo import calibration_errors
 
     with SessionReader(session) as reader:
-        truth = reader.metadata().get("truth", {})
-    if not isinstance(truth, dict) or "sim_config" not in truth:
+        sim_config = SessionHeader.read(reader).sim_config
+    if sim_config is None:
         return None
     try:
-        rig = SimRig(SimConfig.from_dict(truth["sim_config"]))
+        rig = SimRig(SimConfig.from_dict(sim_config))
         return calibration_errors(calibration, rig)
     except (ValueError, TypeError, KeyError, np.linalg.LinAlgError):
         return None

@@ -6,6 +6,7 @@ import os
 
 from drivers.interface import decode_packets
 from drivers.session import messages
+from drivers.session.header import SessionHeader
 from drivers.session.reader import SessionReader
 
 __all__ = ["CALIBRATION_ATTACHMENT", "summarize_in_progress", "summarize_session"]
@@ -32,7 +33,7 @@ def summarize_session(path: str | os.PathLike) -> dict:
     with SessionReader(path) as session:
         counts = session.topic_counts()
         start, end = session.time_range_ns()
-        meta = session.metadata()
+        header = SessionHeader.read(session)
         events = triggers = 0
         geometry = None
         t_range = [None, None]
@@ -48,9 +49,7 @@ def summarize_session(path: str | os.PathLike) -> dict:
             frame_size = [frame.width, frame.height, frame.pixel_format]
             break
         checked = session.verify()  # the chunks of every other topic too, and each topic's total
-        recording = meta.get("recording", {})
-        recovered = recording.get("recovered") or {}  # written by `rig recover`: what it could not read
-        finished = bool(set(recording) - {"recovered"})  # the recorder's (or importer's) own record
+        recording, recovered, finished = header.recording, header.recovered, header.finished
         duration = (end - start) / 1e9 if end > start else 0.0
         n_frames = counts.get("/rs/image", 0)
         return {
@@ -73,10 +72,10 @@ def summarize_session(path: str | os.PathLike) -> dict:
             # Complete: the recording finished, and no `rig recover` since found anything damaged.
             "complete": finished and recovered.get("complete", True),
             "recovered": recovered or None,
-            "devices": meta.get("devices", {}),
-            "software": meta.get("software", {}).get("version"),
+            "devices": header.devices,
+            "software": header.software_version,
             "calibration": CALIBRATION_ATTACHMENT in session.attachment_names(),
-            "truth": "truth" in meta or counts.get(messages.TRUTH_IMAGE_TOPIC, 0) > 0,
-            "correction": meta.get("correction"),  # set in the output of `rig correct`
+            "truth": header.truth is not None or counts.get(messages.TRUTH_IMAGE_TOPIC, 0) > 0,
+            "correction": header.correction,  # set in the output of `rig correct`
             "chunks": checked,
         }

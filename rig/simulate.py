@@ -8,23 +8,18 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
+from drivers.session.header import SessionHeader
 from drivers.session.writer import DEFAULT_CHUNK_BYTES, SessionWriter
 from drivers.sim import SimConfig, SimEventSource, SimFrameSource, SimRig
 from rig.recorder import RecordingResult, record
 
-__all__ = ["device_metadata", "simulate_session"]
+__all__ = ["simulate_session", "simulated_truth", "truth_images"]
 
 
-def device_metadata(frames, events) -> dict:
-    """The `devices` metadata record of a session, from the backends' DeviceInfo."""
-    out = {}
-    for role, source in (("rs", frames), ("events", events)):
-        if source is not None:
-            info = source.info
-            out[role] = {"model": info.model, "serial": info.serial, "firmware": info.firmware,
-                         "width": info.width, "height": info.height, "backend": info.backend, "live": info.live,
-                         **({"encoding": info.encoding.value} if info.encoding else {}), **info.extra}
-    return out
+def simulated_truth(rig: SimRig, truth_per_frame: int) -> dict:
+    """The `truth` record of a simulated session (`drivers.session.header`)."""
+    return {"note": "ground truth of a simulated rig", **rig.truth(), "sim_config": rig.config.to_dict(),
+            "truth_per_frame": truth_per_frame}
 
 
 def truth_images(rig: SimRig, duration_s: float, per_frame: int) -> Iterator[tuple[np.ndarray, int, int]]:
@@ -48,10 +43,8 @@ def simulate_session(out: str | os.PathLike, config: SimConfig, duration_s: floa
     rig = SimRig(config)
     frames, events = SimFrameSource(rig, duration_s), SimEventSource(rig, duration_s)
     writer = SessionWriter(out, compression=compression, chunk_bytes=chunk_bytes)
-    writer.add_metadata("rig", {"kind": "simulated", "config": config.to_dict()})
-    writer.add_metadata("devices", device_metadata(frames, events))
-    writer.add_metadata("truth", {"note": "ground truth of a simulated rig", **rig.truth(),
-                                  "sim_config": config.to_dict(), "truth_per_frame": truth_per_frame})
+    SessionHeader.of_sources({"kind": "simulated", "config": config.to_dict()}, frames, events,
+                             truth=simulated_truth(rig, truth_per_frame)).write(writer)
     truth = truth_images(rig, duration_s, truth_per_frame) if truth_per_frame > 0 else None
     # The sync box's markers, on the topic and clocks the recorder stores them with (/sync/markers:
     # host time of the command, the RS camera's stamp where it gives one); their edges are in the events.

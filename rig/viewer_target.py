@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlsplit
 
-from drivers.errors import RigError
+from drivers.errors import RigError, first_line
 
 __all__ = ["DEFAULT_PORT", "ViewerTarget", "viewer_target"]
 
@@ -66,7 +66,7 @@ class ViewerTarget:
                 raise RigError(f"the rerun viewer started here exited (exit {self.process.returncode}) before it "
                                "showed anything: it could not open its window (a display it can use, and a "
                                f"GPU or driver with what it needs?); {_instead(self.rrd_option)}") from None
-            raise RigError(f"lost the rerun viewer ({_first_line(error)}); {_instead(self.rrd_option)}") from None
+            raise RigError(f"lost the rerun viewer ({first_line(error, 120)}); {_instead(self.rrd_option)}") from None
         finally:
             rec.disconnect()
 
@@ -166,6 +166,3 @@ def _start_viewer(executable: str, instead: str) -> subprocess.Popen:
         time.sleep(0.1)
     return process
 
-
-def _first_line(error: BaseException) -> str:
-    return (str(error).splitlines() or [type(error).__name__])[0][:120]

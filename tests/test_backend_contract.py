@@ -115,7 +115,8 @@ def test_every_registered_backend_and_role_has_a_contract_variant():
     assert covered == {(name, role) for name, kind in BACKENDS.items() for role in kind.roles}
 
 
-@pytest.mark.parametrize("name", VARIANTS)
+@pytest.mark.parametrize("name", [pytest.param(v, marks=pytest.mark.hardware_fake)  # the SDK fakes and TLSimu
+                                  if v.startswith(("genicam", "lucid", "prophesee")) else v for v in VARIANTS])
 def test_backend_contract(name, monkeypatch, session):
     v = _variant(name, monkeypatch, session)
     kind = BACKENDS[v.backend]

@@ -45,6 +45,7 @@ def test_rig_toml_camera_tables_are_validated_where_the_backends_are(tmp_path, t
     assert str(info.value).startswith(f"{path}: {problem}") and "\n" not in str(info.value)
 
 
+@pytest.mark.hardware_fake
 def test_options_reach_the_backend_typed(monkeypatch, tmp_path):
     from sdk_fakes import FakeHal
 

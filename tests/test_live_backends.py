@@ -40,6 +40,8 @@ from drivers.session.writer import SessionWriter
 from drivers.syncbox import SyncBox
 from rig.recorder import record
 
+pytestmark = [pytest.mark.hardware_fake]
+
 
 # --- GenTL through harvesters ---------------------------------------------------------------------------
 def test_gentl_route_records_from_the_tlsimu_producer_and_says_what_it_could_not_set(tmp_path):

@@ -8,6 +8,8 @@ from sdk_fakes import OPENEB_VERSIONS, FakeHal
 from drivers.errors import DeviceError
 from drivers.prophesee import PropheseeEventSource, PropheseeOptions
 
+pytestmark = [pytest.mark.hardware_fake]
+
 FAILURES = [  # (FakeHal arguments, rig.toml [prophesee] options, the one-line error)
     ({"trigger_in": "raise"}, {}, "Prophesee camera set-up failed: HalException: Trigger In channel cannot be enabled"),
     ({"trigger_in": "refuse"}, {}, "refused to enable Trigger In's main channel"),

@@ -21,7 +21,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Schema
 from mcap_ros2.decoder import DecoderFactory
 
-from drivers.errors import SessionError, SessionInProgressError
+from drivers.errors import SessionError, SessionInProgressError, first_line
 from drivers.interface import EventPacket, RSFrame
 from drivers.session import messages
 from drivers.session.chunks import ChunkDamage, ChunkWalker
@@ -131,9 +131,10 @@ class SessionReader:
     def losses(self) -> str | None:
         """What `rig recover` recorded as lost from this session (its `recording.recovered`), in words; None
         if nothing was. Calibration and correction say so: they saw only what survived."""
-        recording = self.metadata().get("recording")
-        recovered = recording.get("recovered") if isinstance(recording, dict) else None
-        if not isinstance(recovered, dict) or recovered.get("complete", True):
+        from drivers.session.header import SessionHeader
+
+        recovered = SessionHeader.read(self).recovered
+        if not isinstance(recovered, dict) or not recovered or recovered.get("complete", True):
             return None
         lost = recovered.get("lost")
         what = ", ".join(f"{topic} {n}" for topic, n in sorted(lost.items())) if isinstance(lost, dict) and lost \
@@ -321,8 +322,7 @@ def _corrupt(path: Path, part: str, error: Exception) -> SessionError:
     our own errors pass through unchanged."""
     if isinstance(error, SessionError):
         return error
-    detail = str(error).splitlines()[0][:80] if str(error) else ""
-    cause = f"{type(error).__name__}{': ' + detail if detail else ''}"
+    cause = first_line(error, 80, typed=True)
     try:
         survey = survey_session(path)
     except SessionError as unreadable:

@@ -23,10 +23,11 @@ import itertools
 import math
 from collections.abc import Iterator
 
-from drivers.interface import DecodedPacket, EventPacket, RSFrame
+from drivers.codecs import CODECS
+from drivers.interface import DecodedPacket, RSFrame
 from drivers.session import messages
 from drivers.session.reader import SessionReader
-from drivers.time_base import TIME_BASE_PERIOD_US, UNKNOWN
+from drivers.time_base import UNKNOWN
 
 __all__ = ["SessionStream"]
 
@@ -108,7 +109,7 @@ class SessionStream:
                 start = chunks[i].chunk_start_offset
                 for packet, time_base in self.reader.packets_with_time_base(from_offset=start, to_offset=start + 1):
                     if time_base != UNKNOWN:
-                        keys[i] = (time_base, TIME_BASE_PERIOD_US[_encoding(packet)])
+                        keys[i] = (time_base, CODECS[packet.encoding].time_high_us)
                         break
             return keys[i]
 
@@ -129,18 +130,12 @@ class SessionStream:
         return chunks[lo - 1].chunk_start_offset, keys[lo - 1][0]
 
 
-def _encoding(packet: EventPacket) -> str:
-    return str(packet.encoding).upper()
-
-
 def _decode(items, time_base: int | None) -> Iterator[DecodedPacket]:
     """Decode (packet, time base) items in order, resuming at `time_base` (None: from the stream's start)."""
-    from drivers.stream_decoder import StreamDecoder  # numba-compiled: imported where events are decoded
-
-    decoder = None
+    decoder = None  # the codec's decoder imports numba: only here, where events are decoded
     for packet, _ in items:
         if decoder is None:
-            decoder = StreamDecoder(_encoding(packet), packet.width, packet.height)
+            decoder = CODECS[packet.encoding].decoder(packet.width, packet.height)
             if time_base is not None:
                 decoder.resume_at(time_base)
         cd, triggers = decoder.decode(packet.data)

@@ -6,9 +6,8 @@ ExposureActive output drives the event camera's Trigger In: a rising edge when t
 starts exposing and a falling edge when it stops (or when the last row stops, for cameras whose
 signal spans the whole readout), time-stamped on the event clock with some jitter.
 
-`EventToRSClock` is the one clock model of the project, t_rs = scale * t_event + offset_us: the
-simulator's truth (`ClockModel.event_to_rs`), a time sync's result and the calibration file's
-`clock` all use it (it lives here, at the bottom layer, so calibration can import it).
+The truth is given in the project's one clock model, `drivers.clock.EventToRSClock`
+(`ClockModel.event_to_rs`), the class a time sync's result and the calibration file use too.
 """
 
 from __future__ import annotations
@@ -17,28 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ClockModel", "EventToRSClock", "SyncBoxTiming", "SyncConfig", "sync_box_pulses", "trigger_edges"]
+from drivers.clock import EventToRSClock
 
-
-@dataclass(frozen=True)
-class EventToRSClock:
-    """t_rs_us = scale * t_event_us + offset_us (both clocks count microseconds)."""
-
-    scale: float = 1.0
-    offset_us: float = 0.0
-
-    def rs_us(self, t_event_us: np.ndarray | float) -> np.ndarray:
-        """Event-clock microseconds -> RS-clock microseconds."""
-        return self.scale * np.asarray(t_event_us, np.float64) + self.offset_us
-
-    def event_us(self, t_rs_us: np.ndarray | float) -> np.ndarray:
-        """RS-clock microseconds -> event-clock microseconds."""
-        return (np.asarray(t_rs_us, np.float64) - self.offset_us) / self.scale
-
-    @property
-    def drift_ppm(self) -> float:
-        """How much faster the event clock runs than the RS clock, in parts per million."""
-        return (1.0 / self.scale - 1.0) * 1e6
+__all__ = ["ClockModel", "SyncBoxTiming", "SyncConfig", "sync_box_pulses", "trigger_edges"]
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,6 @@ from pathlib import Path
 from drivers.backends import (
     BACKENDS,
     OpenContext,
-    Role,
     known_specs,
     load_rig_config,
     open_source,
@@ -22,6 +21,7 @@ from drivers.backends import (
     sim_tables,
 )
 from drivers.errors import RigError
+from drivers.vocabulary import Role
 
 __all__ = ["add_parsers", "load_rig_config", "run_record", "run_simulate", "sim_config_from_args"]
 
@@ -275,9 +275,10 @@ def _sync_box(args: argparse.Namespace):
 
 
 def run_record(args: argparse.Namespace) -> int:
+    from drivers.session.header import SessionHeader
     from drivers.session.writer import SessionWriter
     from rig.recorder import record
-    from rig.simulate import device_metadata, truth_images
+    from rig.simulate import simulated_truth, truth_images
 
     target = _view_target(args)  # no display or viewer: one line, before any camera is opened
     context = OpenContext(duration_s=args.duration)
@@ -298,14 +299,11 @@ def run_record(args: argparse.Namespace) -> int:
                       "ev_backend": args.ev}
         if rig is not None:
             rig_record["config"] = rig.config.to_dict()
-        writer.add_metadata("rig", rig_record)
-        writer.add_metadata("devices", device_metadata(frames, events))
+        SessionHeader.of_sources(rig_record, frames, events,
+                                 truth=simulated_truth(rig, args.truth_per_frame) if simulated else None).write(writer)
         truth = None
-        if simulated:
-            writer.add_metadata("truth", {"note": "ground truth of a simulated rig", **rig.truth(),
-                                          "sim_config": rig.config.to_dict(),
-                                          "truth_per_frame": args.truth_per_frame})
-            truth = truth_images(rig, args.duration, args.truth_per_frame) if args.truth_per_frame > 0 else None
+        if simulated and args.truth_per_frame > 0:
+            truth = truth_images(rig, args.duration, args.truth_per_frame)
         live = frames.info.live or events.info.live
         bar = _RecordingBar(live=live, duration_s=args.duration,
                             frames=rig.frame_count(args.duration) if rig is not None and not live else None)
