@@ -40,8 +40,8 @@ def _timed(jobs_for, runner, settings, shard_frames: int) -> tuple[float, int]:
     result = correct_batch(jobs_for(), runner, settings, shard_frames=shard_frames)
     seconds = time.perf_counter() - start
     if result.failed:
-        raise SystemExit(f"failed shards: {result.failed}")
-    return seconds, sum(r["gs_frames"] for r in result.reports.values())
+        raise SystemExit("failed shards: " + "; ".join(f"{f.name}: {f.reason}" for f in result.failed))
+    return seconds, sum(report.gs_frames for report in result.reports)
 
 
 def full_res_fps(targets: int) -> float:

@@ -49,14 +49,14 @@ def main() -> None:
         start = time.perf_counter()
         summary = run_demo(out, log=lambda line: None)
         wall = time.perf_counter() - start
-        timings = summary["timings"]
+        timings = summary.timings
         print(f"rig demo: {wall:.1f} s wall on {os.cpu_count()} cores (target about {TARGET_S:.0f} s: "
               f"{wall / TARGET_S:.2f}x)")
         for key, label in STAGES:
             print(f"  {label:<20} {timings[key]:6.1f} s  {100 * timings[key] / wall:4.0f} %")
-        print(f"  corrected PSNR {summary['psnr_corrected']:.2f} dB (RS {summary['psnr_rs']:.2f} dB), "
-              f"{summary['gs_frames']} GS frames from {summary['frames']} RS frames")
-        alone, made = model_alone_s(out, summary["gs_frames"] // max(summary["frames"], 1))
+        print(f"  corrected PSNR {summary.psnr_corrected:.2f} dB (RS {summary.psnr_rs:.2f} dB), "
+              f"{summary.gs_frames} GS frames from {summary.frames} RS frames")
+        alone, made = model_alone_s(out, summary.gs_frames // max(summary.frames, 1))
         print(f"peer: the bundled model alone on the same {made} GS frames: {alone:.1f} s "
               f"({1000 * alone / max(made, 1):.0f} ms per colour GS frame); the correct stage is "
               f"{timings['correct_s'] / alone:.2f}x it, the whole demo {wall / alone:.2f}x")

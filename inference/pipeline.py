@@ -1,22 +1,22 @@
-"""Offline RS correction of a recorded session, as small steps: plan -> windows -> Unroller -> sinks.
+"""One session's correction, as small steps: plan -> windows -> Unroller -> its outputs and report.
 
     plan = plan_correction("scene.mcap", "calib.json", times=TargetTimes.parse("8"))   # checks, clock
-    report = correct_session(plan, Unroller.load(), "out/")                            # or step by step:
+    report = correct_session(plan, Unroller.load(), "out/")                            # report.json's content
 
-    output = SessionOutput(plan, "out/", RunSettings(), model=unroller.source)
+    output = SessionOutput(plan, "out/", RunSettings(), model=unroller.source)        # the steps it drives
     for window in windows(plan):
         output.add(correct_window(unroller, window))
-    report = output.finish()
+    report = output.finish()                                                           # a SessionReport
 
 For each RS frame, the model makes one GS frame per target time inside its readout window. A frame
 without events in its window is skipped with a warning, never passed on uncorrected. Simulated
 sessions carry GS truth; then the report has PSNR and SSIM of the RS input and of the output
-against it. `inference.batch` runs the same steps over many sessions and shards (on Ray or not).
+against it. `inference.batch.correct_batch` is the one driver of these steps (one session or many,
+in-process or on Ray); `correct_session` is its one-session, in-process form.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 import warnings
@@ -26,16 +26,15 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.errors import RigError, SessionError, first_line
-from inference.errors import ModelError
+from drivers.errors import SessionError, first_line
 from inference.plan import CorrectionPlan, TargetTimes, check_calibration, plan_correction
 from inference.scoring import SCORE_KEYS, score_frame
 from inference.sinks import OUTPUT_KINDS, SinkContext, open_sinks
 from inference.unroller import DEFAULT_TILE, Unroller
 from inference.windows import Corrected, Window, rs_image_u8, windows
 
-__all__ = ["Corrected", "CorrectionPlan", "RunSettings", "SessionOutput", "TargetTimes", "check_calibration",
-           "correct_session", "correct_window", "plan_correction", "rs_image_u8", "windows"]
+__all__ = ["Corrected", "CorrectionPlan", "RunSettings", "SessionOutput", "SessionReport", "TargetTimes",
+           "check_calibration", "correct_session", "correct_window", "plan_correction", "rs_image_u8", "windows"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +45,53 @@ class RunSettings:
     outputs: tuple[str, ...] = OUTPUT_KINDS
     video_fps: float = 30.0
     device: str = "cpu"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SessionReport:
+    """What one session's correction made (report.json holds the same, as `as_dict()`)."""
+
+    session: str
+    calibration: str  # the calibration file (or "calibration" when given as an object)
+    model: str
+    device: str
+    frames: int  # RS frames corrected
+    skipped_frames: tuple[int, ...]  # frames without events in their window
+    gs_frames: int
+    seconds: float
+    gs_frames_per_s: float
+    line_time_us: float
+    clock: dict  # where this session's clock came from (inference.session_clock)
+    outputs: dict[str, str]  # output kind -> its file or folder
+    per_frame: tuple[dict, ...]  # report.json's record of each corrected frame: frame, targets_us, scores
+    session_losses: str | None = None  # what a salvaged session lost
+    psnr_rs: float | None = None  # the means over frames with truth (simulated sessions); else None
+    psnr_corrected: float | None = None
+    ssim_rs: float | None = None
+    ssim_corrected: float | None = None
+    path: Path  # report.json
+
+    @property
+    def out_dir(self) -> Path:
+        return self.path.parent
+
+    @property
+    def scored(self) -> bool:
+        return self.psnr_rs is not None
+
+    def as_dict(self) -> dict:
+        """report.json's content (what `rig.report`'s page and comparison video read)."""
+        report = {"session": self.session, "calibration": self.calibration, "model": self.model,
+                  "device": self.device, "frames": self.frames, "skipped_frames": list(self.skipped_frames),
+                  "gs_frames": self.gs_frames, "seconds": self.seconds, "gs_frames_per_s": self.gs_frames_per_s,
+                  "line_time_us": self.line_time_us, "clock": self.clock, "outputs": dict(self.outputs),
+                  "per_frame": list(self.per_frame)}
+        if self.session_losses:
+            report["session_losses"] = self.session_losses
+        if self.scored:
+            report.update({key: getattr(self, key) for key in SCORE_KEYS})
+        report["report"] = str(self.path)
+        return report
 
 
 def correct_window(unroller: Unroller, window: Window, *, tile: int | None = DEFAULT_TILE) -> Corrected:
@@ -93,7 +139,7 @@ class SessionOutput:
         warnings.warn(f"{self.plan.session}: frame {index} has no events in its readout window; skipped "
                       "(event stream ended, or the clock calibration is wrong)", stacklevel=3)
 
-    def finish(self) -> dict:
+    def finish(self) -> SessionReport:
         """Close the outputs and write report.json; the report.
 
         Raises:
@@ -106,82 +152,70 @@ class SessionOutput:
         if not self.records:
             raise SessionError(f"{self.plan.session}: no frame could be corrected (no events in any selected frame's "
                                "window: is this the calibration for this session?)")
-        return self._write_report(written, time.perf_counter() - self._started)
+        report = self._report(written, time.perf_counter() - self._started)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        report.path.write_text(json.dumps(report.as_dict(), indent=2) + "\n")
+        return report
 
     def close(self) -> dict:
         """Finish every sink's file (each one even when another fails to close); {kind: path} of those written.
 
-        Also the way out of a failed run: an MP4 or MCAP closed here is valid up to the last frame added.
+        Raises:
+            Exception: the first sink's failure to close, once every sink was tried.
         """
-        written, failure = {}, None
+        written, failures = self._close_sinks()
+        if failures:
+            raise failures[0][1]
+        return written
+
+    def abandon(self) -> None:
+        """Close every sink on the way out of a failed run: each file stays valid, holding the frames before it.
+
+        The one failure policy of every correction: a sink that cannot close is a warning (one line, naming the
+        output folder and the output), never an error, since the run's own error is the one to raise.
+        """
+        for kind, error in self._close_sinks()[1]:
+            warnings.warn(f"{self.out_dir}: the {kind} output could not be closed after the failure: "
+                          f"{first_line(error)}", stacklevel=2)
+
+    def _close_sinks(self) -> tuple[dict, list[tuple[str, Exception]]]:
+        written, failures = {}, []
         for sink in self._sinks:
             try:
                 if (path := sink.close()) is not None:
                     written[sink.kind] = path
-            except Exception as error:  # noqa: BLE001 - the other sinks are closed first, then it is raised
-                failure = failure or error
-        if failure is not None:
-            raise failure
-        return written
+            except Exception as error:  # noqa: BLE001 - every other sink is still closed; the caller decides
+                failures.append((sink.kind, error))
+        return written, failures
 
-    def _write_report(self, written: dict, seconds: float) -> dict:
+    def _report(self, written: dict, seconds: float) -> SessionReport:
         plan, records = self.plan, sorted(self.records, key=lambda r: r["frame"])
         gs_frames = sum(len(r["targets_us"]) for r in records)
-        report = {"session": str(plan.session), "calibration": plan.calibration_source, "model": self.model,
-                  "device": self.settings.device, "frames": len(records), "skipped_frames": sorted(self.skipped),
-                  "gs_frames": gs_frames, "seconds": round(seconds, 2),
-                  "gs_frames_per_s": round(gs_frames / seconds, 3),
-                  "line_time_us": plan.line_time_us, "clock": plan.clock,
-                  "outputs": {k: str(v) for k, v in written.items()}, "per_frame": records}
-        if plan.session_losses:
-            report["session_losses"] = plan.session_losses
         scored = [r for r in records if "psnr_rs" in r]
-        for key in SCORE_KEYS if scored else ():
-            report[key] = round(float(np.mean([r[key] for r in scored])), 4)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        report["report"] = str(self.out_dir / "report.json")
-        (self.out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-        return report
+        scores = {key: round(float(np.mean([r[key] for r in scored])), 4) for key in SCORE_KEYS} if scored else {}
+        return SessionReport(session=str(plan.session), calibration=plan.calibration_source, model=self.model,
+                             device=self.settings.device, frames=len(records),
+                             skipped_frames=tuple(sorted(self.skipped)), gs_frames=gs_frames, seconds=round(seconds, 2),
+                             gs_frames_per_s=round(gs_frames / seconds, 3), line_time_us=plan.line_time_us,
+                             clock=plan.clock, outputs={k: str(v) for k, v in written.items()},
+                             per_frame=tuple(records), session_losses=plan.session_losses,
+                             path=self.out_dir / "report.json", **scores)
 
 
 def correct_session(plan: CorrectionPlan, unroller: Unroller, out_dir: str | Path,
                     settings: RunSettings = RunSettings(), *,  # noqa: B008 - frozen, so sharing it is safe
                     progress: Callable[[int, int], None] | None = None) -> dict:
-    """Correct the plan's frames into `out_dir` in this process; returns the report (also report.json).
+    """Correct the plan's frames into `out_dir` in this process: `correct_batch` with one job that stops at
+    its first failure; returns report.json's content.
 
     Raises:
         RigError: as `plan`, `windows` and `SessionOutput.finish` raise; a frame whose correction fails
             otherwise is a one-line `ModelError` naming the session and the frame. Either way the outputs
             are closed first, so the MP4 and MCAP are valid files holding every frame before the failure.
     """
-    output = SessionOutput(plan, out_dir, dataclasses.replace(settings, device=unroller.device),
-                           model=unroller.source)
-    try:
-        for done, window in enumerate(windows(plan)):
-            output.add(_correct_frame(unroller, window, plan, settings.tile))
-            if progress:
-                progress(done + 1, len(plan.frames))
-    except BaseException:  # Ctrl-C too: what was written stays a valid file
-        _close_after_failure(output)
-        raise
-    return output.finish()
+    from inference.batch import InProcessRunner, Job, correct_batch  # the driver imports this module
 
-
-def _correct_frame(unroller: Unroller, window: Window, plan: CorrectionPlan, tile: int | None) -> Corrected:
-    """`correct_window`, with a failure that is not already a RigError as one line naming the session and frame."""
-    try:
-        return correct_window(unroller, window, tile=tile)
-    except RigError:
-        raise
-    except Exception as error:
-        raise ModelError(f"{plan.session}: frame {window.index}: correction failed ({type(error).__name__}: "
-                         f"{first_line(error)}); the outputs hold the frames before it") from error
-
-
-def _close_after_failure(output: SessionOutput) -> None:
-    """Close the outputs of a run that failed (a sink that cannot close is warned about: the run's error is raised)."""
-    try:
-        output.close()
-    except Exception as error:  # noqa: BLE001 - the run's own error is the one to raise
-        warnings.warn(f"{output.out_dir}: an output could not be closed after the failure: {first_line(error)}",
-                      stacklevel=3)
+    result = correct_batch([Job(plan, Path(out_dir))], InProcessRunner(unroller), settings,
+                           shard_frames=max(len(plan.frames), 1), progress=progress, resume=False,
+                           stop_at_failure=True)
+    return result.reports[0].as_dict()

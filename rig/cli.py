@@ -11,7 +11,6 @@ import argparse
 import sys
 import warnings
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
 from drivers.errors import RigError
 
@@ -22,19 +21,6 @@ EXIT_ERROR = 1
 
 def _print_warning(message, category, filename, lineno, file=None, line=None) -> None:
     print(f"rig: warning: {message}", file=sys.stderr)
-
-
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from rig.demo import run_demo
-
-    report = run_demo(args.out, model=args.model, times=args.times)
-    print(f"\nRS input  PSNR {report['psnr_rs']:.2f} dB, SSIM {report['ssim_rs']:.3f}\n"
-          f"corrected PSNR {report['psnr_corrected']:.2f} dB, SSIM {report['ssim_corrected']:.3f} "
-          f"({report['gs_frames']} GS frames from {report['frames']} RS frames, {report['timings']['total_s']:.0f} s)")
-    for name, path in report["outputs"].items():
-        print(f"  {name:18s} {path}")
-    print(f"  {'report':18s} {Path(args.out) / 'report.json'}")
-    return 0
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars (for scripts)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    from rig.commands import calibrate, correct, devices, export, import_capture, info, record, recover, view
+    from rig.commands import calibrate, correct, demo, devices, export, import_capture, info, record, recover, view
 
     info.add_parser(sub)
     devices.add_parser(sub)
@@ -61,12 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_parsers(sub)
     recover.add_parser(sub)
     view.add_parser(sub)
-
-    demo = sub.add_parser("demo", help="the whole rig simulated, from recording to corrected video")
-    demo.add_argument("--out", default="demo", help="output directory (default demo)")
-    demo.add_argument("--model", help="a TorchScript EvUnroll export (default: the bundled model)")
-    demo.add_argument("--times", type=int, default=4, help="GS frames per RS frame (default 4: the scene is colour)")
-    demo.set_defaults(run=_cmd_demo)
+    demo.add_parser(sub)
     return parser
 
 

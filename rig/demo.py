@@ -19,13 +19,14 @@ import json
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from drivers.sim import RSCameraConfig, SceneConfig, SimConfig, SimRig
 
-__all__ = ["CALIBRATION_RIG", "DEMO_RIG", "calibration_errors", "run_demo"]
+__all__ = ["CALIBRATION_RIG", "DEMO_RIG", "DemoReport", "calibration_errors", "run_demo"]
 
 # The simulated rig: a 640x360 RS camera at 20 fps (14.4 ms readout) and a slightly wider-angle,
 # mirrored, rotated event sensor on a drifting clock (the defaults of `drivers.sim`).
@@ -40,6 +41,27 @@ SCENE_SECONDS = 0.25  # five RS frames: correcting them is most of the demo's ti
 # The scene: colour (so three planes to correct: a short scene keeps the demo's time), a pan fast
 # enough that the buildings' verticals lean by about 13 px over the 14.4 ms readout.
 SCENE = SceneConfig(name="city", speed=900.0, color=True)
+
+
+@dataclass(frozen=True)
+class DemoReport:
+    """What the demo measured (DIR/report.json holds the same, as `as_dict()`)."""
+
+    psnr_rs: float  # dB, the RS input against the simulator's GS truth (the mean over the RS frames)
+    psnr_corrected: float
+    ssim_rs: float
+    ssim_corrected: float
+    homography_rms_px: float  # the calibration against the simulated rig (`calibration_errors`)
+    sync_offset_error_us: float
+    line_time_error_pct: float
+    frames: int  # RS frames corrected
+    gs_frames: int
+    gs_frames_per_s: float
+    timings: dict[str, float]  # seconds per stage: record_calibration_s, calibrate_s, ..., total_s
+    outputs: dict[str, str]  # what was written, by name: png, mp4, ..., report_page, correction_report
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
 
 
 def calibration_errors(calibration, rig: SimRig) -> dict:
@@ -60,11 +82,10 @@ def calibration_errors(calibration, rig: SimRig) -> dict:
 
 
 def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None = None, times: int = 4,
-             log: Callable[[str], None] = print) -> dict:
+             log: Callable[[str], None] = print) -> DemoReport:
     from calib import calibrate as cal
     from calib import plots
     from calib.calibration import load as load_calibration
-    from inference.pipeline import TargetTimes, correct_session, plan_correction
     from inference.unroller import Unroller
     from rig.report import build_report
     from rig.simulate import simulate_session
@@ -102,24 +123,35 @@ def run_demo(out: str | os.PathLike = "demo", *, model: str | os.PathLike | None
 
     log(f"4/4 correcting every RS frame into {times} GS frames with the bundled EvUnroll model ...")
     t = time.perf_counter()
-    plan = plan_correction(out / "scene.mcap", out / "calib.json", times=TargetTimes(count=times))
-    report = correct_session(plan, unroller, out / "corrected")
+    report = _correct_scene(out, unroller, times)
     timings["correct_s"] = round(time.perf_counter() - t, 2)
 
     log("    the comparison video and the report page ...")
     t = time.perf_counter()
-    page = build_report(out / "scene.mcap", out / "calib.json", report, out / "index.html",
+    page = build_report(out / "scene.mcap", out / "calib.json", report.as_dict(), out / "index.html",
                         title="hybrid-rig demo: a simulated rig, calibrated, recorded and corrected",
                         extra={"demo timings (s)": json.dumps(timings)}, still_name="side_by_side.png")
     timings["report_s"] = round(time.perf_counter() - t, 2)
 
     timings["total_s"] = round(time.perf_counter() - start, 2)
-    summary = {key: report[key] for key in ("psnr_rs", "psnr_corrected", "ssim_rs", "ssim_corrected")}
-    summary.update(errors)
-    summary.update({"frames": report["frames"], "gs_frames": report["gs_frames"],
-                    "gs_frames_per_s": report["gs_frames_per_s"], "timings": timings,
-                    "outputs": {**report["outputs"], "side_by_side": page["comparison_still"],
-                                "comparison_video": page["comparison_video"], "report_page": page["html"],
-                                "calibration": str(out / "calib.json"), "correction_report": report["report"]}})
-    (out / "report.json").write_text(json.dumps(summary, indent=2) + "\n")
+    summary = DemoReport(
+        psnr_rs=report.psnr_rs, psnr_corrected=report.psnr_corrected, ssim_rs=report.ssim_rs,
+        ssim_corrected=report.ssim_corrected, **errors, frames=report.frames, gs_frames=report.gs_frames,
+        gs_frames_per_s=report.gs_frames_per_s, timings=timings,
+        outputs={**report.outputs, "side_by_side": page["comparison_still"],
+                 "comparison_video": page["comparison_video"], "report_page": page["html"],
+                 "calibration": str(out / "calib.json"), "correction_report": str(report.path)})
+    (out / "report.json").write_text(json.dumps(summary.as_dict(), indent=2) + "\n")
     return summary
+
+
+def _correct_scene(out: Path, unroller, times: int):
+    """The scene corrected into out/corrected by the one driver, in this process; its `SessionReport`."""
+    from inference.batch import InProcessRunner, Job, correct_batch
+    from inference.plan import TargetTimes, plan_correction
+
+    plan = plan_correction(out / "scene.mcap", out / "calib.json", times=TargetTimes(count=times))
+    # One shard, nothing resumed (a rerun re-simulates, so it corrects again), and a failure ends the demo.
+    result = correct_batch([Job(plan, out / "corrected")], InProcessRunner(unroller),
+                           shard_frames=len(plan.frames), resume=False, stop_at_failure=True)
+    return result.reports[0]

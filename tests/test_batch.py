@@ -10,7 +10,7 @@ import pytest
 
 from calib.calibration import save
 from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig
-from inference.batch import InProcessRunner, Job, correct_batch
+from inference.batch import InProcessRunner, Job, ShardFailure, ShardOutput, correct_batch
 from inference.dataset import true_calibration
 from inference.pipeline import RunSettings, TargetTimes, correct_session, plan_correction
 from inference.unroller import Unroller
@@ -47,8 +47,11 @@ class _Counting:
 
     def run(self, shards, tile):
         self.given.extend(s.frames.start for s in shards)
-        for k, outcome in self.inner.run(shards, tile):
-            yield k, RuntimeError("worker died") if shards[k].frames.start in self.fail else outcome
+        for piece in self.inner.run(shards, tile):
+            if shards[piece.index].frames.start not in self.fail:
+                yield piece
+            elif piece.last:  # the worker's frames never came back: only its death
+                yield ShardOutput(piece.index, error=RuntimeError("worker died"))
 
     def close(self) -> None:
         pass
@@ -72,24 +75,27 @@ def test_shards_in_process_match_one_pass_and_a_rerun_resumes(scene, tiny_model_
     runner = _Counting(InProcessRunner(unroller), fail=(2,))
     first = correct_batch([Job(plan, tmp_path / "batch")], runner, PNG_ONLY, shard_frames=2)
     # The failed shard is named, the others are written; the report covers what was corrected.
-    assert first.failed == [("scene.mcap[2:4]", "RuntimeError: worker died")]
-    written = [r["frame"] for r in first.reports[str(tmp_path / "batch")]["per_frame"]]
+    assert first.failed == (ShardFailure("scene.mcap[2:4]", "RuntimeError: worker died"),)
+    [report] = first.reports
+    assert report.out_dir == tmp_path / "batch"
+    written = [r["frame"] for r in report.per_frame]
     assert written == [r["frame"] for r in one["per_frame"] if r["frame"] not in (2, 3)]
     rerun = _Counting(InProcessRunner(unroller))
     second = correct_batch([Job(plan, tmp_path / "batch")], rerun, PNG_ONLY, shard_frames=2)
     assert rerun.given == [2] and not second.failed  # only the failed shard is corrected again
     assert len(second.resumed) == len(plan.split(2)) - 1
     assert _same_pngs(tmp_path / "one", tmp_path / "batch")  # shards see exactly the windows one pass sees
-    assert second.reports[str(tmp_path / "batch")]["per_frame"] == one["per_frame"]  # scores included
+    assert list(second.reports[0].per_frame) == one["per_frame"]  # scores included
 
 
 class _Interrupted(_Counting):
     """Ctrl-C after the first shard's frames (a runner's loop cut short)."""
 
     def run(self, shards, tile):
-        for k, outcome in self.inner.run(shards, tile):
-            yield k, outcome
-            raise KeyboardInterrupt
+        for piece in self.inner.run(shards, tile):
+            yield piece
+            if piece.last:
+                raise KeyboardInterrupt
 
 
 def test_an_interrupted_batch_leaves_closed_readable_outputs(scene, tiny_model_path, tmp_path):
@@ -109,6 +115,7 @@ def test_an_interrupted_batch_leaves_closed_readable_outputs(scene, tiny_model_p
 
 
 @pytest.mark.slow
+@pytest.mark.ray
 def test_ray_with_two_workers_gives_the_in_process_pngs(scene, tiny_model_path, tmp_path, capsys):
     # `rig correct A B --ray --workers 2`: a local Ray cluster with two workers, against the same command in-process.
     pytest.importorskip("ray", reason="ray is an optional extra (pip install '.[ray]')")
@@ -153,6 +160,7 @@ def test_cli_refuses_a_session_without_calibration(scene, tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.ray
 def test_cli_unreachable_ray_address_is_one_line(scene, tmp_path, capsys):
     pytest.importorskip("ray", reason="ray is an optional extra (pip install '.[ray]')")
     session, calib = scene

@@ -19,9 +19,13 @@ import argparse
 import glob
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from drivers.errors import RigError
 from rig.commands import require_file
+
+if TYPE_CHECKING:
+    from inference.pipeline import SessionReport
 
 # The output kinds of inference.sinks.SINKS, named here so that `--help` imports no sink (a test keeps them equal).
 OUTPUTS = ("png", "mp4", "mcap", "rerun")
@@ -107,19 +111,23 @@ def _out_dirs(out: Path, sessions: list[Path]) -> list[Path]:
     return [out / (stem if stems.count(stem) == 1 else f"{stem}-{k}") for k, stem in enumerate(stems)]
 
 
-def _runner(args: argparse.Namespace, unroller):
-    """The Ray runner when asked for and installed; else the in-process one on `unroller` (saying so when Ray
-    was asked for)."""
+def _runner(args: argparse.Namespace):
+    """The runner, with its model loaded before any session is read (a broken model is refused first): in
+    this process, or in each Ray worker (then this process loads none) when Ray is asked for and installed."""
     from inference.batch import InProcessRunner
-    from inference.ray_runner import RayOptions, RayRunner
+    from inference.ray_runner import RayAddressError, RayOptions, RayRunner, ray_available
+    from inference.unroller import Unroller
 
-    if unroller is None:
-        return RayRunner(RayOptions(address=args.ray or None, workers=args.workers, model=args.model,
-                                    gpus_per_worker=args.gpus_per_worker))
+    if args.ray is not None and ray_available():
+        try:
+            return RayRunner(RayOptions(address=args.ray or None, workers=args.workers, model=args.model,
+                                        gpus_per_worker=args.gpus_per_worker))
+        except RayAddressError as error:
+            raise RigError(f"--ray {error.address}: {error.problem}") from None
     if args.ray is not None:
         print("rig: ray is not installed (pip install 'hybrid-rig[ray]'): correcting in-process, one shard after "
               "another", file=sys.stderr)
-    return InProcessRunner(unroller)
+    return InProcessRunner(Unroller.load(args.model, device=args.device))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -129,52 +137,49 @@ def run(args: argparse.Namespace) -> int:
         require_file(calib, "calibration file")
     from inference.batch import Job, correct_batch
     from inference.pipeline import RunSettings
-    from inference.plan import TargetTimes, plan_correction
-    from inference.ray_runner import ray_available
-    from inference.unroller import Unroller
+    from inference.plan import TargetTimes, TargetTimesError, plan_correction
     from rig import progress
 
-    times = TargetTimes.parse(args.times_us, absolute=True) if args.times_us else TargetTimes.parse(args.times)
+    try:
+        times = TargetTimes.parse(args.times_us, absolute=True) if args.times_us else TargetTimes.parse(args.times)
+    except TargetTimesError as error:  # the library names the value; the flag is this command's word
+        raise RigError(f"--times{'-us' if args.times_us else ''} {error.text}: {error.problem}") from None
     settings = RunSettings(tile=args.tile or None, outputs=tuple(o.strip() for o in args.outputs.split(",")
                                                                 if o.strip()), video_fps=args.fps)
-    on_ray = args.ray is not None and ray_available()
-    # Loaded once, before any session is read (a broken model is refused first); Ray workers load their own.
-    unroller = Unroller.load(args.model, device="cpu" if on_ray else args.device)
-    plans = [plan_correction(session, calib, times=times, frames=args.frames) for session, calib in pairs]
-    jobs = [Job(plan, out) for plan, out in zip(plans, _out_dirs(args.out, [s for s, _ in pairs]), strict=True)]
-    runner = _runner(args, None if on_ray else unroller)
-    bar = progress.bar(sum(len(p.frames) for p in plans), unit="frame", desc="correcting")
+    runner = _runner(args)
     try:
-        result = correct_batch(jobs, runner, settings, shard_frames=args.shard_frames, progress=bar.update)
+        plans = [plan_correction(session, calib, times=times, frames=args.frames) for session, calib in pairs]
+        jobs = [Job(plan, out) for plan, out in zip(plans, _out_dirs(args.out, [s for s, _ in pairs]), strict=True)]
+        with progress.Tracker("correcting", "frame") as bar:
+            result = correct_batch(jobs, runner, settings, shard_frames=args.shard_frames, progress=bar)
     finally:
-        bar.close()
         runner.close()
     print(f"corrected {len(result.reports)} of {len(jobs)} sessions ({runner.description})")
-    for report in result.reports.values():
+    for report in result.reports:
         print(summary(report))
         if args.report:
             from rig.report import build_report
 
-            page = build_report(report["session"], report["calibration"], report,
-                                Path(report["report"]).parent / "index.html")
+            page = build_report(report.session, report.calibration, report.as_dict(), report.out_dir / "index.html")
             print(f"  page   {page['html']}")
     if result.resumed:
         print(f"  {len(result.resumed)} shards were complete from an earlier run and were not corrected again")
-    for name, reason in result.failed:
-        print(f"rig: error: shard {name} failed: {reason}", file=sys.stderr)
+    for failure in result.failed:
+        print(f"rig: error: shard {failure.name} failed: {failure.reason}", file=sys.stderr)
     return 1 if result.failed else 0
 
 
-def summary(report: dict) -> str:
-    lines = [f"{report['session']}: corrected {report['frames']} RS frames into {report['gs_frames']} GS frames in "
-             f"{report['seconds']:.1f} s ({report['gs_frames_per_s']:.2f} GS frames/s, {report['device']})"]
-    if report["skipped_frames"]:
-        lines.append(f"skipped {len(report['skipped_frames'])} frames without events: {report['skipped_frames'][:10]}")
-    if "psnr_rs" in report:
-        lines.append(f"against the simulated truth: PSNR {report['psnr_rs']:.2f} dB (RS) -> "
-                     f"{report['psnr_corrected']:.2f} dB (corrected), SSIM {report['ssim_rs']:.3f} -> "
-                     f"{report['ssim_corrected']:.3f}")
-    for kind, path in report["outputs"].items():
+def summary(report: SessionReport) -> str:
+    """One session's report in a few lines."""
+    lines = [f"{report.session}: corrected {report.frames} RS frames into {report.gs_frames} GS frames in "
+             f"{report.seconds:.1f} s ({report.gs_frames_per_s:.2f} GS frames/s, {report.device})"]
+    if report.skipped_frames:
+        lines.append(f"skipped {len(report.skipped_frames)} frames without events: {list(report.skipped_frames[:10])}")
+    if report.scored:
+        lines.append(f"against the simulated truth: PSNR {report.psnr_rs:.2f} dB (RS) -> "
+                     f"{report.psnr_corrected:.2f} dB (corrected), SSIM {report.ssim_rs:.3f} -> "
+                     f"{report.ssim_corrected:.3f}")
+    for kind, path in report.outputs.items():
         lines.append(f"  {kind:6s} {path}")
-    lines.append(f"  report {report['report']}")
+    lines.append(f"  report {report.path}")
     return "\n".join(lines)
