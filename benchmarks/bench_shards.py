@@ -14,7 +14,8 @@ of each, and the model's own time on that frame in this process.
 The last line is `summary: first_s=A last_s=B ratio=R overhead_s=O` for the seekable session:
 A and B are the command's wall times on the first and last frame, R = B / A, and O the larger
 of the two minus the model's own time (process start, imports, model load, planning, the clock
-re-sync, the seek and the outputs). Issue 29's targets: O at most 3 s and R at most 1.2 on the
+re-sync, the seek and the outputs). The model's own time is its first call in a fresh process, as
+the command pays it, on the same frame. Issue 29's targets: O at most 3 s and R at most 1.2 on the
 2-core build machine, whatever the session's length.
 """
 
@@ -95,22 +96,28 @@ def long_session(base: Path, out: Path, seconds: float, scale: float, *, seekabl
     return written[0], written[1]
 
 
-def model_seconds(session: Path, calib: Path, frame: int, repeats: int = 3) -> float:
-    """The bundled model's own time on `frame` (one target in its window), best of `repeats`, in this process."""
+def model_seconds(session: Path, calib: Path, frame: int) -> float:
+    """The bundled model's own time on `frame` (one target in its window) in a fresh process: its first call,
+    as `rig correct` pays it (TorchScript optimizes on its first runs); planning and the window excluded."""
+    done = subprocess.run([sys.executable, __file__, "--model-only", str(session), str(calib), str(frame)],
+                          capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise SystemExit(f"bench_shards: timing the model failed: {(done.stderr or done.stdout).strip()[-400:]}")
+    return float(done.stdout.split()[-1])
+
+
+def _model_only(session: str, calib: str, frame: int) -> None:
     from inference.pipeline import correct_window
     from inference.plan import TargetTimes, plan_correction
     from inference.unroller import Unroller
     from inference.windows import windows
 
     unroller = Unroller.load(None, device="cpu")
-    plan = plan_correction(session, calib, times=TargetTimes.parse("1"), frames=slice(frame, frame + 1))
-    window = next(windows(plan))
-    best = np.inf
-    for _ in range(repeats):
-        started = time.perf_counter()
-        correct_window(unroller, window)
-        best = min(best, time.perf_counter() - started)
-    return float(best)
+    window = next(windows(plan_correction(session, calib, times=TargetTimes.parse("1"),
+                                          frames=slice(frame, frame + 1))))
+    started = time.perf_counter()
+    correct_window(unroller, window)
+    print(f"{time.perf_counter() - started:.4f}")
 
 
 def command_seconds(session: Path, calib: Path, frame: int, out: Path) -> float:
@@ -125,6 +132,10 @@ def command_seconds(session: Path, calib: Path, frame: int, out: Path) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--model-only"]:
+        _model_only(argv[1], argv[2], int(argv[3]))
+        return 0
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="length of the long session (default 60)")
     parser.add_argument("--base-seconds", type=float, default=2.0, help="simulated seconds it repeats (default 2)")

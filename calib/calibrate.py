@@ -70,64 +70,95 @@ def load_session_data(path: str | os.PathLike, *, progress=None) -> SessionData:
         return read_session_data(session, progress=progress)
 
 
-# A session's head, for re-syncing a recording before it is corrected (calib/session_sync.py).
+# A session's ends, for re-syncing a recording before it is corrected (calib/session_sync.py).
 HEAD_FRAMES = 40
 HEAD_EVENTS_AFTER_S = 0.2  # events arriving this long after the last head frame still belong to it
+TAIL_EVENTS_BEFORE_S = 0.5  # and events this long before the first tail frame may carry its trigger edges
 HEAD_MAX_PACKETS = 4000  # an imported capture has no host clock to stop at: this many packets
 HEAD_TRIGGER_EDGES = 60  # rising edges enough for a trigger sync
 
 
-def read_session_data(session, *, progress=None, head_frames: int | None = None, keep_cd: bool = True,
-                      ) -> SessionData:
+def read_session_data(session, *, progress=None, head_frames: int | None = None, tail_frames: int = 0,
+                      keep_cd: bool = True) -> SessionData:
     """The one loader of a session's sync data (calibration and correction both read through it).
 
     The whole session, or with `head_frames` only its first frames and the events of the same seconds
-    (see the HEAD_ constants). Sync-box pulses are matched to their trigger edges either way, so that
-    `rig calibrate` and `rig correct` see the same edges. `keep_cd=False` keeps only the triggers and
-    each packet's timing, for a trigger or host-clock sync that needs no CD events.
+    (see the HEAD_ constants), and with `tail_frames` also its last frames and the events from a little
+    before them to the end: a drift measured across the whole recording. Only a seekable session
+    (drivers/session/stream.py) with a host clock reads its tail; only without `keep_cd`: the CD events
+    a content sync needs are the head's. Sync-box pulses are matched to their trigger edges either way,
+    so that `rig calibrate` and `rig correct` see the same edges. `keep_cd=False` keeps only the triggers
+    and each packet's timing, for a trigger or host-clock sync.
     """
-    from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE
     from drivers.session import messages
     from drivers.session.header import SessionHeader
     from drivers.session.stream import SessionStream
 
     stream = SessionStream(session)
     frames = list(stream.frames(0) if head_frames is None else itertools.islice(stream.frames(0), head_frames))
-    total = session.topic_counts().get(messages.EVENTS_TOPIC, 0)
-    # An imported capture's "host" times are sensor times (rig import says so in its metadata): no common clock.
-    host_clock = SessionHeader.read(session).host_clock
-    host_end = max((f.host_time_ns for f in frames), default=0) + int(HEAD_EVENTS_AFTER_S * 1e9)
-    kept, triggers, packet_host, packet_end, size, rising = [], [], [], [], None, 0
-    for k, d in enumerate(stream.packets_from(-np.inf), 1):
-        size = size or (d.packet.width, d.packet.height)
-        in_head = head_frames is None or (host_clock and 0 < d.packet.host_time_ns <= host_end)
-        if len(d.triggers):
-            triggers.append(d.triggers)
-            rising += int((d.triggers["p"] == 1).sum())
-        if len(d.cd) and in_head and (head_frames is None or host_clock):
-            if keep_cd:
-                kept.append(d.cd)
-            if d.packet.host_time_ns > 0:
-                packet_host.append(d.packet.host_time_ns / 1e3)
-                packet_end.append(float(d.cd["t"].max()))
-        if progress is not None and (k % 20 == 0 or k == total):
-            progress(k, total)
-        if head_frames is not None and (k >= HEAD_MAX_PACKETS or rising >= HEAD_TRIGGER_EDGES
-                                        or (host_clock and d.packet.host_time_ns > host_end)):
-            break
     if not frames:
         raise CalibrationError(f"{session.path}: the session has no RS frames")
-    if size is None:
+    # An imported capture's "host" times are sensor times (rig import says so in its metadata): no common clock.
+    host_clock = SessionHeader.read(session).host_clock
+    events = _EventsRead(keep_cd, timed=head_frames is None or host_clock)
+    host_end = max(f.host_time_ns for f in frames) + int(HEAD_EVENTS_AFTER_S * 1e9)
+    total = session.topic_counts().get(messages.EVENTS_TOPIC, 0)
+    for k, d in enumerate(stream.packets_from(-np.inf, cd=keep_cd), 1):
+        events.add(d, in_span=head_frames is None or (host_clock and 0 < d.packet.host_time_ns <= host_end))
+        if progress is not None and (k % 20 == 0 or k == total):
+            progress(k, total)
+        if head_frames is not None and (k >= HEAD_MAX_PACKETS or events.rising >= HEAD_TRIGGER_EDGES
+                                        or (host_clock and d.packet.host_time_ns > host_end)):
+            break
+    count = stream.frame_count()
+    if tail_frames and head_frames is not None and not keep_cd and host_clock and stream.seekable \
+            and count > head_frames + tail_frames:
+        tail = list(stream.frames(count - tail_frames))
+        tail_start = min(f.host_time_ns for f in tail) - int(TAIL_EVENTS_BEFORE_S * 1e9)
+        for d in stream.packets_from_log_time(tail_start, cd=False):
+            events.add(d, in_span=d.packet.host_time_ns >= tail_start)
+        frames += tail
+    if events.size is None:
         raise CalibrationError(f"{session.path}: the session has no events")
-    cd = np.concatenate(kept) if kept else np.zeros(0, EVENT_DTYPE)
-    packet_host_us, packet_end_us = np.array(packet_host), np.array(packet_end)
+    cd, triggers, packet_host_us, packet_end_us = events.arrays()
     # The sync box pulses the same Trigger In as ExposureActive would: its edges are not frames.
-    markers, edges = match_markers(session.sync_marker_records(),
-                                   np.concatenate(triggers) if triggers else np.zeros(0, TRIGGER_DTYPE),
-                                   packet_host_us, packet_end_us)
-    return SessionData(Path(session.path), frames, cd[np.argsort(cd["t"], kind="stable")], edges, size,
-                       packet_host_us=packet_host_us, packet_end_us=packet_end_us, markers=markers,
-                       losses=session.losses())
+    markers, edges = match_markers(session.sync_marker_records(), triggers, packet_host_us, packet_end_us)
+    return SessionData(Path(session.path), frames, cd, edges, events.size, packet_host_us=packet_host_us,
+                       packet_end_us=packet_end_us, markers=markers, losses=session.losses())
+
+
+class _EventsRead:
+    """What `read_session_data` keeps of the decoded packets: triggers always; CD events and each packet's
+    (host time, end time) for the packets inside the span read (with `timed`: the session has those times)."""
+
+    def __init__(self, keep_cd: bool, *, timed: bool) -> None:
+        self.keep_cd, self.timed = keep_cd, timed
+        self.cd, self.triggers, self.host, self.end = [], [], [], []
+        self.size: tuple[int, int] | None = None
+        self.rising = 0
+
+    def add(self, d, *, in_span: bool) -> None:
+        self.size = self.size or (d.packet.width, d.packet.height)
+        if len(d.triggers):
+            self.triggers.append(d.triggers)
+            self.rising += int((d.triggers["p"] == 1).sum())
+        # Without CD kept, a packet's end is the stream's time after it (its last time word, not its last event).
+        has_events = len(d.cd) > 0 if self.keep_cd else len(d.packet.data) > 0 and d.stream_time_us >= 0
+        if not (has_events and in_span and self.timed):
+            return
+        if self.keep_cd:
+            self.cd.append(d.cd)
+        if d.packet.host_time_ns > 0:
+            self.host.append(d.packet.host_time_ns / 1e3)
+            self.end.append(float(d.cd["t"].max()) if self.keep_cd else float(d.stream_time_us))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(CD sorted by time, triggers, packet host times, packet end times)."""
+        from drivers.events import EVENT_DTYPE, TRIGGER_DTYPE
+
+        cd = np.concatenate(self.cd) if self.cd else np.zeros(0, EVENT_DTYPE)
+        triggers = np.concatenate(self.triggers) if self.triggers else np.zeros(0, TRIGGER_DTYPE)
+        return cd[np.argsort(cd["t"], kind="stable")], triggers, np.array(self.host), np.array(self.end)
 
 
 def calibrate_sync(data: SessionData, *, channel: int | None = None,

@@ -3,7 +3,7 @@
 Event cameras restart their clock when they start streaming, so a calibration session's offset
 rarely holds for a later recording. `session_clock` re-syncs a session before it is corrected, from
 the same loader and the same sync as `rig calibrate sync` (`read_session_data`, `calibrate_sync`),
-so both give one session the same clock; only the session's head is read.
+so both give one session the same clock; only the session's ends are read.
 """
 
 from __future__ import annotations
@@ -15,9 +15,10 @@ from calib.calibration import Calibration
 from calib.errors import CalibrationError
 from calib.time_sync import sync_from_host_clock
 
-__all__ = ["HOST_CLOCK_AGREES_US", "session_clock"]
+__all__ = ["END_FRAMES", "HOST_CLOCK_AGREES_US", "session_clock"]
 
 HOST_CLOCK_AGREES_US = 20_000  # below this, the host clock is no evidence that the event clock restarted
+END_FRAMES = 10  # a seekable session's trigger sync reads this many frames at each end: drift over the whole
 
 
 def session_clock(session, calibration: Calibration) -> tuple[Calibration, dict]:
@@ -30,8 +31,13 @@ def session_clock(session, calibration: Calibration) -> tuple[Calibration, dict]
     clock), the content estimate (host clock, then frame changes against events pixel by pixel, good
     to a few ms). An imported capture has no common host clock and keeps the calibration's.
     """
-    # Triggers and packet timing first: a trigger or host-clock answer needs no CD events kept.
-    data = read_session_data(session, head_frames=HEAD_FRAMES, keep_cd=False)
+    # Triggers and packet timing first: a trigger or host-clock answer needs no CD events kept. A seekable
+    # session gives both its ends cheaply, so its drift is measured across the recording, not its head.
+    from drivers.session.stream import SessionStream
+
+    ends = SessionStream(session).seekable
+    data = read_session_data(session, head_frames=END_FRAMES if ends else HEAD_FRAMES,
+                             tail_frames=END_FRAMES if ends else 0, keep_cd=False)
     calibrated = {"source": "calibration", "scale": calibration.clock_scale, "offset_us": calibration.clock_offset_us}
     triggered = int((data.triggers["p"] == 1).sum()) >= 3
     if not triggered:

@@ -111,7 +111,9 @@ def sync_from_triggers(frame_start_ns: np.ndarray, frame_ids: np.ndarray, trigge
     scores = [int((_pair(frames, rising, tolerance, 1.0, c) >= 0).sum()) for c in candidates]
     best = float(candidates[int(np.argmax(scores))])
     scale, offset = 1.0, best
-    for tol in (tolerance, 200.0, 50.0):
+    # Pair again at the first tolerance with the fitted drift before tightening: a long recording's last
+    # edges drift past it at scale 1 (60 ppm over 10 min is 36 ms), not once the head has given the drift.
+    for tol in (tolerance, tolerance, 200.0, 50.0):
         match = _pair(frames, rising, tol, scale, offset)
         ok = match >= 0
         # One edge per frame: keep the closest when two edges claim the same frame.

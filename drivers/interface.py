@@ -165,6 +165,9 @@ class DecodedPacket:
     packet: EventPacket
     cd: np.ndarray
     triggers: np.ndarray
+    # The stream's time after the packet (its last time word, event clock us; -1 unknown): what a
+    # triggers-only decode (no CD kept) still knows of when the packet ends.
+    stream_time_us: int = -1
 
 
 def decode_packets(packets: Iterable[EventPacket]) -> Iterator[DecodedPacket]:

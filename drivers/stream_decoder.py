@@ -81,6 +81,16 @@ class StreamDecoder:
         return self
 
     @property
+    def time_us(self) -> int:
+        """The stream's time now: its last TIME_HIGH (and EVT 3.0 TIME_LOW), wraps included; -1 before any."""
+        state = self._state
+        if not state[0]:
+            return -1
+        if self.encoding == "EVT3":
+            return int((state[1] << 24) | (state[2] << 12) | state[3])  # loops, high, low
+        return int((state[1] << 34) + (state[2] << 6))
+
+    @property
     def pending_bytes(self) -> int:
         """Bytes of an incomplete word held back until the next chunk."""
         return len(self._tail)

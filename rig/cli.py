@@ -8,6 +8,7 @@ imported inside each command so `rig info` starts fast.
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 import warnings
 from collections.abc import Callable, Sequence
@@ -52,6 +53,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """`rig ARGS`; the exit status. Called without `argv` it is the program, and the process ends next."""
+    code = _main(argv)
+    if argv is None:
+        # The interpreter's last collection would walk every object torch and numba made (about 0.3 s of a
+        # short `rig correct`) only to free memory the exit frees anyway.
+        gc.freeze()
+    return code
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     warnings.showwarning = _print_warning

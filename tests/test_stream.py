@@ -158,3 +158,15 @@ def test_a_late_shard_sees_the_events_and_truth_a_whole_run_gives(sessions):
     for a, b in zip(late, whole[-3:], strict=True):
         assert np.array_equal(a.events, b.events) and np.array_equal(a.rs, b.rs)
         assert [t for t, _ in a.truth] == [t for t, _ in b.truth] and len(a.truth) > 0
+
+
+def test_the_fast_packet_parse_reads_what_the_generic_decoder_reads(sessions):
+    # The reader's hot path parses /events CDR itself: it must agree with mcap_ros2's decoder field for field.
+    with SessionReader(sessions[0]) as reader:
+        for (schema, channel, message), k in zip(reader.raw_messages([messages.EVENTS_TOPIC]), range(40),
+                                                 strict=False):
+            packet, time_base = messages.packet_from_cdr(message.data)
+            decoded = reader._decode_one(schema, channel, message)
+            assert packet == messages.packet_from_message(decoded) and time_base == decoded.time_base, k
+    with pytest.raises(ValueError):
+        messages.packet_from_cdr(message.data[:40])  # cut short: refused, not read past its end

@@ -309,3 +309,60 @@ def packet_cdr(packet: EventPacket, time_base: int = 0) -> bytes:
     head.string(str(packet.encoding))
     head.u8(0)  # is_bigendian
     return head.with_bytes(packet.data)
+
+
+class _CdrFields:
+    """Reads fields back in the order `_CdrHead` writes them (little-endian CDR only)."""
+
+    def __init__(self, data: bytes | memoryview) -> None:
+        self.view = memoryview(data).cast("B")
+        if bytes(self.view[:4]) != _CDR_LE:
+            raise ValueError("not little-endian CDR")
+        self.at = 0  # counted from after the encapsulation header, as alignment is
+
+    def _get(self, fmt: str, size: int):
+        self.at += -self.at % size
+        try:
+            (value,) = struct.unpack_from(fmt, self.view, 4 + self.at)
+        except struct.error:
+            raise ValueError("the message ends inside a field") from None
+        self.at += size
+        return value
+
+    def u8(self) -> int:
+        return self._get("<B", 1)
+
+    def u32(self) -> int:
+        return self._get("<I", 4)
+
+    def i32(self) -> int:
+        return self._get("<i", 4)
+
+    def u64(self) -> int:
+        return self._get("<Q", 8)
+
+    def raw(self) -> memoryview:
+        n = self.u32()
+        start = 4 + self.at
+        if start + n > len(self.view):
+            raise ValueError("a field runs past the message")
+        self.at += n
+        return self.view[start:start + n]
+
+    def string(self) -> str:
+        return bytes(self.raw()).rstrip(b"\x00").decode()
+
+
+def packet_from_cdr(data: bytes | memoryview) -> tuple[EventPacket, int]:
+    """An /events message's CDR bytes as (EventPacket, stored time base), without a generic decoder's field walk
+    (the reader's hot path: one copy of the payload). The inverse of `packet_cdr`; any CDR writer's bytes read."""
+    fields = _CdrFields(data)
+    sec, nanosec = fields.i32(), fields.u32()
+    fields.string()  # frame_id
+    height, width, seq, time_base = fields.u32(), fields.u32(), fields.u64(), fields.u64()
+    encoding = fields.string()
+    fields.u8()  # is_bigendian
+    events = bytes(fields.raw())
+    packet = EventPacket(data=events, seq=seq, width=width, height=height, host_time_ns=sec * 1_000_000_000 + nanosec,
+                         encoding=encoding)
+    return packet, time_base

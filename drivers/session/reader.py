@@ -220,18 +220,20 @@ class SessionReader:
 
     def _decoded(self, topics: list[str], **where) -> Iterator:
         for schema, channel, message in self.raw_messages(topics, **where):
-            decode = self._decoders.get(channel.id)
+            yield channel.topic, message, self._decode_one(schema, channel, message)
+
+    def _decode_one(self, schema: Schema | None, channel: Channel, message: Message):
+        decode = self._decoders.get(channel.id)
+        if decode is None:
+            decode = self._decoders[channel.id] = self._factory.decoder_for(channel.message_encoding, schema)
             if decode is None:
-                decode = self._decoders[channel.id] = self._factory.decoder_for(channel.message_encoding, schema)
-                if decode is None:
-                    raise SessionError(f"{self.path}: {channel.topic} is not CDR with a ros2msg schema "
-                                       f"({channel.message_encoding!r}): not a session topic")
-            try:
-                decoded = decode(message.data)
-            except Exception as error:  # noqa: BLE001 - a CRC-less chunk can hold altered bytes
-                raise SessionError(f"{self.path}: a {channel.topic} message at log time {message.log_time} does "
-                                   f"not decode ({type(error).__name__}); `rig recover` cannot mend it") from None
-            yield channel.topic, message, decoded
+                raise SessionError(f"{self.path}: {channel.topic} is not CDR with a ros2msg schema "
+                                   f"({channel.message_encoding!r}): not a session topic")
+        try:
+            return decode(message.data)
+        except Exception as error:  # noqa: BLE001 - a CRC-less chunk can hold altered bytes
+            raise SessionError(f"{self.path}: a {channel.topic} message at log time {message.log_time} does "
+                               f"not decode ({type(error).__name__}); `rig recover` cannot mend it") from None
 
     def frames(self, *, from_offset: int = 0) -> Iterator[RSFrame]:
         """RS frames in recording order (from the chunk at byte `from_offset` on: `SessionStream.frames`)."""
@@ -257,14 +259,18 @@ class SessionReader:
                                ) -> Iterator[tuple[EventPacket, int]]:
         """Event packets and each one's stored time base (`drivers.time_base`; 0 unknown), from the chunk at
         byte `from_offset` (to the one before `to_offset`)."""
-        for _, message, decoded in self._decoded([messages.EVENTS_TOPIC], from_offset=from_offset,
-                                                 to_offset=to_offset):
+        for schema, channel, message in self.raw_messages([messages.EVENTS_TOPIC], from_offset=from_offset,
+                                                          to_offset=to_offset):
             try:
-                packet = messages.packet_from_message(decoded)
-                time_base = int(decoded.time_base)
+                yield messages.packet_from_cdr(message.data)  # the hot path: no generic field walk
+                continue
+            except (ValueError, TypeError, UnicodeDecodeError):
+                pass  # big-endian or otherwise unusual CDR: the generic decoder says what it is
+            decoded = self._decode_one(schema, channel, message)
+            try:
+                yield messages.packet_from_message(decoded), int(decoded.time_base)
             except (ValueError, TypeError, AttributeError) as error:
                 raise SessionError(f"{self.path}: bad event packet at log time {message.log_time}: {error}") from None
-            yield packet, time_base
 
     def gs_images(self) -> Iterator[tuple[int, int, np.ndarray]]:
         """Corrected output (`rig correct`'s corrected.mcap): (log time ns, RS-clock ns, uint8 GS image)."""

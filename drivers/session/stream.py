@@ -82,17 +82,37 @@ class SessionStream:
         return self.reader.truth_images(from_offset=earlier[-1] if earlier else 0)
 
     # --- events ------------------------------------------------------------------------------------
-    def packets_from(self, event_time_us: float) -> Iterator[DecodedPacket]:
+    def packets_from(self, event_time_us: float, *, cd: bool = True) -> Iterator[DecodedPacket]:
         """Decoded packets, starting at one such that every event at or after `event_time_us` (event clock,
         wraps included) is in what follows, decoded exactly as a decode from the stream's start gives it.
-        Earlier events in the first packets may be missing or partly decoded: callers cut at their time."""
+        Earlier events in the first packets may be missing or partly decoded: callers cut at their time.
+
+        `cd=False` decodes triggers only (no CD array is built: several times faster); each packet's
+        `stream_time_us` still says when it ends.
+        """
         start = self._packet_start(event_time_us) if self.seekable and event_time_us > -math.inf else None
         if start is None:
-            yield from _decode(self.reader.packets_with_time_base(), None)
+            yield from _decode(self.reader.packets_with_time_base(), None, cd)
             return
         offset, time_base = start
         packets = self.reader.packets_with_time_base(from_offset=offset)
-        yield from _decode(itertools.dropwhile(lambda item: item[1] != time_base, packets), time_base)
+        yield from _decode(itertools.dropwhile(lambda item: item[1] != time_base, packets), time_base, cd)
+
+    def packets_from_log_time(self, log_time_ns: int, *, cd: bool = True) -> Iterator[DecodedPacket]:
+        """Decoded packets from the event chunk holding log time `log_time_ns` (host time) to the end; earlier
+        packets of that chunk may come too. For a time on no clock a caller knows yet (a re-sync's tail)."""
+        if not self.seekable:
+            yield from _decode(self.reader.packets_with_time_base(), None, cd)
+            return
+        chunks = self.reader.chunks.holding(self.reader.channel_ids(messages.EVENTS_TOPIC))
+        earlier = [c for c in chunks if c.message_start_time <= log_time_ns]
+        offset = earlier[-1].chunk_start_offset if earlier else 0
+        packets = itertools.dropwhile(lambda item: item[1] == UNKNOWN, self.reader.packets_with_time_base(
+            from_offset=offset))
+        first = next(packets, None)
+        if first is None:
+            return
+        yield from _decode(itertools.chain([first], packets), first[1], cd)
 
     def _packet_start(self, event_time_us: float) -> tuple[int, int] | None:
         """(chunk offset, time base) of the packet to start decoding at; None: at the stream's start."""
@@ -130,13 +150,15 @@ class SessionStream:
         return chunks[lo - 1].chunk_start_offset, keys[lo - 1][0]
 
 
-def _decode(items, time_base: int | None) -> Iterator[DecodedPacket]:
+def _decode(items, time_base: int | None, keep_cd: bool) -> Iterator[DecodedPacket]:
     """Decode (packet, time base) items in order, resuming at `time_base` (None: from the stream's start)."""
     decoder = None  # the codec's decoder imports numba: only here, where events are decoded
     for packet, _ in items:
         if decoder is None:
-            decoder = CODECS[packet.encoding].decoder(packet.width, packet.height)
+            # A sensor of no pixels keeps no CD event (each is dropped as outside it): triggers only.
+            size = (packet.width, packet.height) if keep_cd else (0, 0)
+            decoder = CODECS[packet.encoding].decoder(*size)
             if time_base is not None:
                 decoder.resume_at(time_base)
         cd, triggers = decoder.decode(packet.data)
-        yield DecodedPacket(packet, cd, triggers)
+        yield DecodedPacket(packet, cd, triggers, decoder.time_us)
