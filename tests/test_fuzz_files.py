@@ -31,11 +31,16 @@ CONFIG = SimConfig(rs=RSCameraConfig(width=64, height=48, fps=50, line_time_ns=1
                    events=EventCameraConfig(width=60, height=50), scene=SceneConfig(name="pan", speed=300.0), seed=1)
 
 
+def small_session(directory: Path, config: SimConfig = CONFIG, seconds: float = 0.1) -> Path:
+    """A tiny simulated session in small chunks (many to damage), with truth."""
+    path = directory / "s.mcap"
+    simulate_session(path, config, seconds, truth_per_frame=1, chunk_bytes=1 << 14)
+    return path
+
+
 @pytest.fixture(scope="module")
 def session_file(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("fuzz") / "s.mcap"
-    simulate_session(path, CONFIG, 0.1, truth_per_frame=1, chunk_bytes=1 << 14)
-    return path
+    return small_session(tmp_path_factory.mktemp("fuzz"))
 
 
 def read_whole_session(path: Path) -> None:
@@ -73,6 +78,13 @@ def mutate(data: bytes, draw) -> bytes:
     return bytes(out)
 
 
+def mutated_copy(session: Path, directory: Path, draw) -> Path:
+    """`session` with hypothesis-drawn damage (`mutate`), as directory/m.mcap."""
+    path = directory / "m.mcap"
+    path.write_bytes(mutate(session.read_bytes(), draw))
+    return path
+
+
 def assert_names_the_file(error: Exception, path: Path, kind: type) -> None:
     """The error is of the expected type and its one line starts with the file it is about."""
     assert isinstance(error, kind), f"{type(error).__name__} is not a {kind.__name__}: {error}"
@@ -82,8 +94,7 @@ def assert_names_the_file(error: Exception, path: Path, kind: type) -> None:
 @settings(max_examples=fuzz_budget(60), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_mutated_sessions_give_results_or_typed_errors(session_file, tmp_path, data):
-    path = tmp_path / "m.mcap"
-    path.write_bytes(mutate(session_file.read_bytes(), data.draw))
+    path = mutated_copy(session_file, tmp_path, data.draw)
     try:
         read_whole_session(path)
     except RigError as error:

@@ -7,6 +7,7 @@ a reader returns every message the summary lists, or stops with one line naming 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -17,23 +18,19 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.writer import Writer
-from test_fuzz_files import assert_names_the_file, mutate
+from test_fuzz_files import CONFIG as FUZZ_CONFIG
+from test_fuzz_files import assert_names_the_file, mutated_copy, small_session
 
 from drivers.errors import SessionError
 from drivers.session.reader import SessionReader
-from drivers.sim import EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig
 from rig.cli import main
-from rig.simulate import simulate_session
 
-CONFIG = SimConfig(rs=RSCameraConfig(width=64, height=48, fps=50, line_time_ns=100_000, exposure_ns=500_000),
-                   events=EventCameraConfig(width=60, height=50), scene=SceneConfig(name="pan", speed=300.0), seed=4)
+CONFIG = dataclasses.replace(FUZZ_CONFIG, seed=4)
 
 
 @pytest.fixture(scope="module")
 def session_file(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("loss") / "s.mcap"
-    simulate_session(path, CONFIG, 0.12, truth_per_frame=1, chunk_bytes=1 << 14)
-    return path
+    return small_session(tmp_path_factory.mktemp("loss"), CONFIG, 0.12)
 
 
 @pytest.fixture(scope="module")
@@ -127,8 +124,7 @@ def test_chunks_without_a_crc_are_said_to_be_uncheckable(session_file, tmp_path,
 @settings(max_examples=fuzz_budget(40), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_a_reader_returns_what_the_summary_lists_or_says_why_not(session_file, tmp_path, data):
-    path = tmp_path / "m.mcap"
-    path.write_bytes(mutate(session_file.read_bytes(), data.draw))
+    path = mutated_copy(session_file, tmp_path, data.draw)
     try:
         with SessionReader(path) as s:
             listed = {topic: n for topic, n in s.topic_counts().items() if n}
@@ -146,8 +142,7 @@ def test_a_reader_returns_what_the_summary_lists_or_says_why_not(session_file, t
 @settings(max_examples=fuzz_budget(25), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_info_exits_0_only_with_what_the_intact_file_holds(session_file, intact_info, tmp_path, data):
-    path = tmp_path / "m.mcap"
-    path.write_bytes(mutate(session_file.read_bytes(), data.draw))
+    path = mutated_copy(session_file, tmp_path, data.draw)
     code, info, err = _info(path)
     if code == 0:
         assert info["chunks"]["unchecked"] == 0
