@@ -132,6 +132,7 @@ def test_rig_simulate_takes_the_sync_box_and_rig_record_keeps_its_own():
     assert record.sync_box is True and sim_config_from_args(record).sync.sync_box == "off"  # the real box
 
 
+@pytest.mark.slow
 def test_calibration_and_correction_give_one_session_the_same_clock(tmp_path):
     # No wire, a sync box, and a calibration clock from another recording: `rig correct` re-syncs the session.
     # It reads the session through calibration's loader, so the box's edges are markers there too (exact
