@@ -10,8 +10,9 @@ wraps inside it the way the decoder's word-by-word rule does). The value is stor
 EventPacket message's `time_base` field (for evt3 its content is undefined by event_camera_msgs,
 so only a session whose `seek` record says so is read this way), and
 `StreamDecoder.resume_at(time_base)` starts there. Resuming drops the events of the first words
-until the packet sets a row (EVT 3.0) or a vector base: those lie before the time base plus one
-TIME_HIGH period, which a reader seeking to a time starts earlier than.
+until the stream sets a row (EVT 3.0) or a vector base, and times them from the time high alone
+until it sets a time low: a sensor sets both every few words, well inside the TIME_HIGH period
+(4096 us) that a reader seeking to a time starts before it (tests check it on real recordings).
 
 Values are microseconds, wraps included, exactly as the decoders build event times:
 EVT 3.0 `(loops << 24) | (high << 12)`, EVT 2.0 and 2.1 `(loops << 34) + (high << 6)`.
