@@ -20,6 +20,7 @@ import numpy as np
 from drivers.interface import LUMA_WEIGHTS
 from drivers.session import messages
 from drivers.session.reader import SessionReader
+from drivers.session.stream import SessionStream
 from inference.sinks import gs_png_path
 from inference.video import VideoWriter
 from inference.windows import rs_image_u8
@@ -160,14 +161,17 @@ class _NearestTruth:
 def comparison_frames(session_path: str | os.PathLike, report: dict) -> Iterator[ComparisonFrame]:
     """Every GS frame of a `rig correct` report (its PNG output) with its RS input and the nearest truth.
 
-    Streams: frames and truth images are read as they are needed, so memory holds one RS frame's worth.
+    Streams: frames and truth images are read as they are needed, so memory holds one RS frame's worth; the
+    session stream starts at the first corrected frame (a late shard's page does not read the session's start).
     """
     png_dir = Path(report["outputs"]["png"])
     wanted = {r["frame"]: r["targets_us"] for r in report["per_frame"]}
+    first = min(wanted, default=0)
     with SessionReader(session_path) as session:
+        stream = SessionStream(session)
         has_truth = bool(session.topic_counts().get(messages.TRUTH_IMAGE_TOPIC))
-        truth = _NearestTruth(session.truth_images()) if has_truth else None
-        for index, frame in enumerate(session.frames()):
+        truth = _NearestTruth(stream.truth_images(first)) if has_truth else None
+        for index, frame in enumerate(stream.frames(first), first):
             if index > max(wanted, default=-1):
                 break
             if index not in wanted:

@@ -170,3 +170,27 @@ def test_the_fast_packet_parse_reads_what_the_generic_decoder_reads(sessions):
             assert packet == messages.packet_from_message(decoded) and time_base == decoded.time_base, k
     with pytest.raises(ValueError):
         messages.packet_from_cdr(message.data[:40])  # cut short: refused, not read past its end
+
+
+@pytest.mark.slow
+def test_a_late_shards_comparison_starts_at_its_frames(sessions, tiny_model_path, tmp_path):
+    # The report page's comparison reads the session through the stream from the first corrected frame.
+    from calib.calibration import save
+    from drivers.sim import SimRig
+    from inference.dataset import true_calibration
+    from inference.pipeline import RunSettings, correct_session
+    from inference.plan import TargetTimes, plan_correction
+    from inference.unroller import Unroller
+    from inference.windows import rs_image_u8
+    from rig.comparison import comparison_frames
+
+    calib = save(true_calibration(SimRig(RIG)), tmp_path / "calib.json")
+    with SessionReader(sessions[0]) as reader:
+        whole = [rs_image_u8(f) for f in reader.frames()]
+    late = slice(len(whole) - 3, len(whole) - 1)
+    plan = plan_correction(sessions[0], calib, times=TargetTimes(count=2), frames=late)
+    report = correct_session(plan, Unroller.load(tiny_model_path), tmp_path / "out", RunSettings(outputs=("png",)))
+    shown = list(comparison_frames(sessions[0], report))
+    assert [item.frame for item in shown] == [k for k in range(late.start, late.stop) for _ in range(2)]
+    assert all(np.array_equal(item.rs, whole[item.frame]) for item in shown)
+    assert all(item.truth is not None for item in shown)
