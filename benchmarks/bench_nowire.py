@@ -17,7 +17,12 @@ percentile of each figure and a last line
     summary: rigs=N worst clock_us=A drift_ppm=B line_pct=C homography_px=D
 
 The targets (issue 30): clock <= 5 us, drift <= 0.5 ppm, line time <= 0.05 %, homography <= 0.2 px. A rig
-that fails prints its parameters, so it can be simulated again with `rig simulate --config`.
+whose calibration names a limit (`calib.quality.Limit`: the rig cannot reach a target, and says why) prints
+it beside its figures (and what the verdict expected, from the session alone); the statistics are given over
+all rigs, over the rigs without a named limit, and per figure over the rigs whose limits do not name its part
+("not excused": a homography limit does not excuse a clock that misses); the summary line (over the rigs without
+a named limit) adds `named=K failed=F`. A rig that fails prints its parameters, so it can be
+simulated again with `rig simulate --config`.
 """
 
 from __future__ import annotations
@@ -35,7 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
-TARGETS = {"clock_us": 5.0, "drift_ppm": 0.5, "line_pct": 0.05, "homography_px": 0.2}
+from calib.quality import TARGETS  # the targets the verdicts name limits against
+
 EVENT_SIZES = ((320, 240), (640, 480), (640, 360), (960, 540), (1280, 720), (1024, 768))
 RS_SIZES = {"small": ((640, 360), (720, 465), (960, 540), (1280, 720), (1440, 930)),
             "lucid": ((640, 360), (720, 465), (960, 540), (1280, 720), (1440, 930), (2880, 1860))}
@@ -91,21 +97,27 @@ def score_rig(rig: dict) -> dict:
             return {**rig, "error": errors.getvalue().strip().splitlines()[-1][:200], "seconds": 0}
         calibration = load(out)
         data = json.loads(out.read_text())
-    if calibration.homography_event_to_rs is None or calibration.clock is None or not calibration.line_time_us:
-        missing = [name for name, part in (("homography", calibration.homography_event_to_rs),
-                                           ("clock", calibration.clock), ("line time", calibration.line_time_us))
-                   if part is None or (name == "line time" and not part)]
-        return {**rig, "error": f"calibrated without {', '.join(missing)}: "
-                                f"{(data.get('quality') or {}).get('verdict', '')}"[:300], "seconds": 0}
-    truth = config.clock.event_to_rs
-    t_event = config.clock.ev_us(np.linspace(0.0, seconds, 101))
-    clock = float(np.abs(calibration.clock.rs_us(t_event) - truth.rs_us(t_event)).max())
-    return {**rig, "clock_us": clock, "drift_ppm": abs(calibration.clock.drift_ppm - rig["drift_ppm"]),
-            "line_pct": 100 * abs(calibration.line_time_us / rig["line_us"] - 1),
-            "homography_px": calibration_errors(calibration, SimRig(config))["homography_rms_px"],
-            "method": data.get("residuals", {}).get("sync", {}).get("method"),
-            "verdict": (data.get("quality") or {}).get("verdict", ""),
-            "seconds": round(time.perf_counter() - started, 1)}
+    quality = data.get("quality") or {}
+    named = {"limits": [f"{lim['name']} ({lim['part']})" for lim in quality.get("limits", [])],
+             "refused": sorted(quality.get("refused", {})), "verdict": quality.get("verdict", ""),
+             "expected": quality.get("expected", {}), "seconds": round(time.perf_counter() - started, 1),
+             "method": data.get("residuals", {}).get("sync", {}).get("method")}
+    missing = [name for name, part in (("homography", calibration.homography_event_to_rs),
+                                       ("clock", calibration.clock_scale), ("line time", calibration.line_time_us))
+               if part is None or (name == "line time" and not part)]
+    if missing and not named["limits"]:  # a part left out that no limit names: a failure of the method
+        return {**rig, **named, "error": f"calibrated without {', '.join(missing)}: {named['verdict']}"[:300]}
+    figures = dict.fromkeys(TARGETS)
+    if calibration.clock_scale is not None:
+        truth = config.clock.event_to_rs
+        t_event = config.clock.ev_us(np.linspace(0.0, seconds, 101))
+        figures["clock_us"] = float(np.abs(calibration.clock.rs_us(t_event) - truth.rs_us(t_event)).max())
+        figures["drift_ppm"] = abs(calibration.clock.drift_ppm - rig["drift_ppm"])
+    if calibration.line_time_us:
+        figures["line_pct"] = 100 * abs(calibration.line_time_us / rig["line_us"] - 1)
+    if calibration.homography_event_to_rs is not None:
+        figures["homography_px"] = calibration_errors(calibration, SimRig(config))["homography_rms_px"]
+    return {**rig, **named, **figures, "missing": missing}
 
 
 def _score_or_say(rig: dict) -> dict:
@@ -120,12 +132,46 @@ def _line(k: int, r: dict) -> str:
     what = (f"rig {k:2d} seed {r['seed']}: {r['rs'][0]}x{r['rs'][1]} @ {r['fps']:g} fps, line {r['line_us']:.2f} us, "
             f"exp {r['exposure_us']:.0f} us, events {r['events'][0]}x{r['events'][1]} x{r['event_scale']:.2f}, "
             f"LED {r['led_hz']:.0f} Hz, scan {r['monitor_scan_s'] * 1e3:.0f} ms, poses {r['pose_s']:.2f} s")
+    named = f"  LIMITS: {', '.join(r['limits'])}" if r.get("limits") else ""
+    e = r.get("expected") or {}
+    if e:  # what the verdict expected, from the session alone (None: it could not say)
+        named += (f"  [expected: clock {_maybe(e.get('clock_us'), '{:.1f}')} us, drift "
+                  f"{_maybe(e.get('drift_ppm'), '{:.2f}')} ppm, homography "
+                  f"{_maybe(e.get('expected_px'), '{:.2f}')} px]")
     if "error" in r:
-        return f"{what}: FAILED ({r['error']})"
-    flags = [k for k, limit in TARGETS.items() if r[k] > limit]
-    return (f"{what}: clock {r['clock_us']:.2f} us, drift {r['drift_ppm']:.3f} ppm, line {r['line_pct']:.4f} %, "
-            f"homography {r['homography_px']:.3f} px ({r['method']}, {r['seconds']:.0f} s)"
-            + (f"  OVER: {', '.join(flags)}" if flags else ""))
+        return f"{what}: FAILED ({r['error']}){named}"
+    shown = {"clock_us": "clock {:.2f} us", "drift_ppm": "drift {:.3f} ppm", "line_pct": "line {:.4f} %",
+             "homography_px": "homography {:.3f} px"}
+    figures = ", ".join(form.format(r[key]) if r[key] is not None else form.split()[0] + " -" for key, form in
+                        shown.items())
+    flags = [key for key, limit in TARGETS.items() if r[key] is not None and r[key] > limit]
+    refused = f", refused {', '.join(r['refused'])}" if r.get("refused") else ""
+    return (f"{what}: {figures} ({r['method']}{refused}, {r['seconds']:.0f} s)"
+            + (f"  OVER: {', '.join(flags)}" if flags else "") + named)
+
+
+def _maybe(value, form: str) -> str:
+    return "-" if value is None else form.format(value)
+
+
+# The figures a limit's part excuses: a homography limit does not excuse a clock that misses.
+EXCUSES = {"homography": ("homography_px",), "clock": ("clock_us", "drift_ppm"), "drift": ("clock_us", "drift_ppm")}
+
+
+def _excused(r: dict, key: str) -> bool:
+    return any(key in EXCUSES.get(name.rsplit("(", 1)[-1].rstrip(")"), ()) for name in r.get("limits", ()))
+
+
+def _statistics(label: str, rigs: list[dict], keep=lambda r, key: True) -> dict:
+    """Worst and 90th percentile of each figure over `rigs` (those that have it and `keep`), one line each."""
+    worst = {}
+    for key, limit in TARGETS.items():
+        values = np.array([r[key] for r in rigs if r.get(key) is not None and keep(r, key)])
+        worst[key] = float(values.max()) if len(values) else float("nan")
+        p90 = float(np.percentile(values, 90)) if len(values) else float("nan")
+        print(f"{label:16s} {key:14s} worst {worst[key]:.4f}  p90 {p90:.4f}  target {limit:g}  "
+              f"over {int((values > limit).sum())} of {len(values)}")
+    return worst
 
 
 def main() -> None:
@@ -137,6 +183,8 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="rigs at once (default 2)")
     parser.add_argument("--json", type=Path, help="also write every rig's figures here")
     args = parser.parse_args()
+    if args.rigs < 1 or args.jobs < 1:
+        parser.error("--rigs and --jobs must be at least 1")
     rng = np.random.default_rng(args.seed)
     rigs = [draw_rig(rng, RS_SIZES[args.rs_sizes]) for _ in range(args.rigs)]
     os.environ.setdefault("RIG_QUIET", "1")
@@ -145,17 +193,22 @@ def main() -> None:
         for k, result in enumerate(pool.map(_score_or_say, rigs)):
             results.append(result)
             print(_line(k, result), flush=True)
-    scored = [r for r in results if "error" not in r]
-    failed = len(results) - len(scored)
-    for key, limit in TARGETS.items():
-        values = np.array([r[key] for r in scored]) if scored else np.array([np.nan])
-        print(f"{key:14s} worst {np.max(values):.4f}  p90 {np.percentile(values, 90):.4f}  target {limit:g}  "
-              f"over {int((values > limit).sum())} of {len(scored)}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=1) + "\n")
-    worst = {k: max((r[k] for r in scored), default=float("nan")) for k in TARGETS}
+    failed = [r for r in results if "error" in r]
+    named = [r for r in results if "error" not in r and r.get("limits")]
+    clean = [r for r in results if "error" not in r and not r.get("limits")]
+    _statistics("all rigs", [r for r in results if "error" not in r])
+    worst = _statistics("without a limit", clean)
+    _statistics("not excused", [r for r in results if "error" not in r], lambda r, key: not _excused(r, key))
+    counts: dict[str, int] = {}
+    for r in named:
+        for name in r["limits"]:
+            counts[name] = counts.get(name, 0) + 1
+    print("named limits: " + (", ".join(f"{name} {n}" for name, n in sorted(counts.items())) or "none"))
     print(f"summary: rigs={len(results)} worst clock_us={worst['clock_us']:.3f} drift_ppm={worst['drift_ppm']:.4f} "
-          f"line_pct={worst['line_pct']:.4f} homography_px={worst['homography_px']:.4f} failed={failed}")
+          f"line_pct={worst['line_pct']:.4f} homography_px={worst['homography_px']:.4f} named={len(named)} "
+          f"failed={len(failed)}")
     sys.exit(0)
 
 

@@ -23,7 +23,7 @@ from calib.homography import BoardSpec, HomographyResult, blink_views, detect_bo
 from calib.light_steps import split_bursts, sync_from_light_steps
 from calib.line_time import LineTimeResult, band_edges_rs_us, line_time_from_led
 from calib.markers import Marker, marker_report, match_markers, sync_from_markers
-from calib.quality import BoardView, CalibrationQuality, assess_quality
+from calib.quality import BoardView, CalibrationQuality, HomographyTrust, assess_quality, square_px, trust_homography
 from calib.time_sync import (
     SyncMethod,
     SyncResult,
@@ -306,6 +306,7 @@ class RigCalibration:
     sources: dict[str, str] = field(default_factory=dict)  # part -> where it came from, for the summary
     warnings: list[str] = field(default_factory=list)
     quality: CalibrationQuality | None = None  # coverage, residuals per pose, the verdict (calib.quality)
+    trust: HomographyTrust | None = None  # what the board views support; why the homography was refused
 
     def save(self, out: str | os.PathLike, data: SessionData) -> Calibration:
         calibration = update_calibration(out, data, sync=self.sync, line=self.line, homography=self.homography)
@@ -350,14 +351,10 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
     sync = calibrate_sync(data, channel=channel, homography_event_to_rs=known_homography)
     step(1, 4)
     homography_matrix = known_homography
-    if "homography" in parts or (sync.method != SyncMethod.TRIGGERS and known_homography is None):
-        try:
-            result.homography, result.board_views = calibrate_homography(data, sync, board=board, method=method)
-            homography_matrix = result.homography.homography_event_to_rs
-            result.sources["homography"] = (f"board: {len(result.board_views)} views, "
-                                            f"{result.homography.inliers} corners")
-        except CalibrationError as error:
-            result.warnings.append(f"no homography from this session ({error})")
+    tried = "homography" in parts or (sync.method != SyncMethod.TRIGGERS and known_homography is None)
+    if tried:
+        fitted = _homography_step(data, sync, board, method, result)
+        homography_matrix = fitted if fitted is not None else known_homography
     if sync.method == SyncMethod.CONTENT and homography_matrix is not None:
         sync = calibrate_sync(data, homography_event_to_rs=homography_matrix)
     step(2, 4)
@@ -391,14 +388,54 @@ def calibrate_rig(data: SessionData, *, parts: tuple[str, ...] = PARTS, board: B
     result.sync, result.line = sync, line
     result.sources["sync"] = _sync_source(sync)
     h = result.homography.homography_event_to_rs if result.homography is not None else known_homography
-    result.quality = assess_quality(result.board_views, h, data.rs_size, data.event_size, sync=sync, line=line,
-                                    sync_notes=tuple(w for w in result.warnings if "sync" in w))
+    bursts = split_bursts(data.cd)
+    result.quality = assess_quality(
+        result.board_views, h if result.trust is None or not result.trust.refused else result.trust.fitted,
+        data.rs_size, data.event_size, sync=sync, line=line,
+        sync_notes=tuple(w for w in result.warnings if "sync" in w), trust=result.trust,
+        board_bursts={"times": bursts["board"][0], "spans": bursts["board_spans"]},
+        rs_square_px=None if result.board_views or not tried else _rs_square_px(data, board or BoardSpec()),
+        span_us=(float(data.cd["t"][0]), float(data.cd["t"][-1])) if len(data.cd) else None, homography_tried=tried)
     if data.losses:  # in the file's sources and on screen: every part rests on what survived
         result.sources["session"] = f"INCOMPLETE: {data.losses}"
         result.warnings.append(f"{data.path.name} is incomplete ({data.losses}): this calibration rests on "
                                "what survived")
     step(4, 4)
     return result
+
+
+def _homography_step(data: SessionData, sync: SyncResult, board: BoardSpec | None, method: str,
+                     result: RigCalibration) -> np.ndarray | None:
+    """The board's homography, kept only where its views support it (`calib.quality.trust_homography`):
+    a refused one is left out of the file and out of the sync, with its reason, never kept silently."""
+    try:
+        homography, result.board_views = calibrate_homography(data, sync, board=board, method=method)
+    except CalibrationError as error:
+        result.warnings.append(f"no homography from this session ({error})")
+        return None
+    spec = board or BoardSpec()
+    result.trust = trust_homography(result.board_views, homography.homography_event_to_rs, data.rs_size,
+                                    spec.squares)
+    if result.trust.refused:
+        result.trust.fitted = homography.homography_event_to_rs
+        result.warnings.append(f"homography refused, not written: {result.trust.refused}")
+        return None
+    result.homography = homography
+    result.sources["homography"] = f"board: {len(result.board_views)} views, {homography.inliers} corners"
+    return homography.homography_event_to_rs
+
+
+def _rs_square_px(data: SessionData, spec: BoardSpec, tries: int = 12) -> float | None:
+    """The board's square in RS px, from a few frames (for a session whose events never showed the board)."""
+    sides = []
+    for k in np.linspace(0, len(data.frames) - 1, min(tries, len(data.frames))).astype(int):
+        ids, corners, _ = detect_board(data.frames[k].image, spec, mirrored=False)
+        if len(ids) >= 4:
+            view = BoardView(0.0, [], ids, corners, corners)  # square_px measures a view's first corners: RS here
+            sides.append(square_px([view], spec.squares[0] - 1))
+        if len(sides) >= 3:
+            break
+    return float(np.median(sides)) if sides else None
 
 
 def _light_step_sync(data: SessionData, sync: SyncResult, has_led: bool, homography: np.ndarray | None,

@@ -21,7 +21,7 @@ import numpy as np
 from calib.errors import CalibrationError
 from calib.line_time import led_edges
 
-__all__ = ["BoardSpec", "HomographyResult", "blink_views", "detect_board", "fit_homography"]
+__all__ = ["BoardSpec", "HomographyResult", "blink_views", "detect_board", "expected_transfer_px", "fit_homography"]
 
 
 @dataclass(frozen=True)
@@ -176,3 +176,57 @@ def fit_homography(pairs: list[tuple[np.ndarray, np.ndarray]], *, method: str = 
     return HomographyResult(homography_event_to_rs=h_final / h_final[2, 2], mirrored=mirrored,
                             correspondences=len(ev), inliers=int(inliers.sum()), rms_px=rms, poses=len(pairs),
                             residuals=residuals, points_rs=rs)
+
+
+def expected_transfer_px(event_xy: np.ndarray, rs_xy: np.ndarray, homography_event_to_rs: np.ndarray,
+                         rs_size: tuple[int, int], *, floor_px: float = 0.05) -> float:
+    """The RMS transfer error over the whole RS frame that a homography fitted to these corners should have.
+
+    First-order error propagation: the corners' own scatter about the fit (RS px; at least `floor_px`)
+    through the fit's 8 parameters to a grid over the frame. A fit to few corners, or to corners bunched
+    in one part of the frame, extrapolates the rest, and this says by how much (inf: fewer corners than
+    the fit needs). The corners should be independent (one per board corner and pose, not per blink).
+    """
+    ev, rs = np.asarray(event_xy, np.float64), np.asarray(rs_xy, np.float64)
+    dof = 2 * len(ev) - 8
+    if dof <= 0:
+        return float("inf")
+    # In coordinates centred and scaled to about 1 (the linearisation is then well conditioned).
+    te, tr = _normaliser(ev), _normaliser(rs)
+    h = tr @ homography_event_to_rs @ np.linalg.inv(te)
+    h = h / h[2, 2]
+    mapped = cv2.perspectiveTransform(ev[None], homography_event_to_rs)[0]
+    scatter = max(float(np.sqrt(np.sum((mapped - rs) ** 2) / dof)), floor_px) * tr[0, 0]
+    jac = _jacobian(h, _apply(te, ev))
+    try:
+        cov = scatter ** 2 * np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return float("inf")
+    gx, gy = np.meshgrid(np.linspace(0, rs_size[0] - 1, 17), np.linspace(0, rs_size[1] - 1, 11))
+    grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    grid_ev = cv2.perspectiveTransform(grid[None], np.linalg.inv(homography_event_to_rs))[0]
+    jg = _jacobian(h, _apply(te, grid_ev))
+    var = np.einsum("ij,jk,ik->i", jg, cov, jg)  # per grid coordinate (u and v rows)
+    return float(np.sqrt(2 * var.mean()) / tr[0, 0]) if np.isfinite(var).all() else float("inf")
+
+
+def _normaliser(xy: np.ndarray) -> np.ndarray:
+    centre = xy.mean(axis=0)
+    scale = 1.0 / max(float(np.sqrt(np.mean(np.sum((xy - centre) ** 2, axis=1)))), 1e-9)
+    return np.array([[scale, 0, -scale * centre[0]], [0, scale, -scale * centre[1]], [0, 0, 1]])
+
+
+def _apply(t: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    return xy * t[0, 0] + t[:2, 2]
+
+
+def _jacobian(h: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """d(mapped u, v)/d(h00..h21) for each point: rows u0, v0, u1, v1, ..."""
+    x, y = xy[:, 0], xy[:, 1]
+    w = h[2, 0] * x + h[2, 1] * y + 1.0
+    u = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / w
+    v = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / w
+    one, zero = np.ones_like(x), np.zeros_like(x)
+    ju = np.stack([x, y, one, zero, zero, zero, -u * x, -u * y], axis=1) / w[:, None]
+    jv = np.stack([zero, zero, zero, x, y, one, -v * x, -v * y], axis=1) / w[:, None]
+    return np.stack([ju, jv], axis=1).reshape(-1, 8)

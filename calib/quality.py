@@ -7,6 +7,11 @@ counted per quarter (and on a 4x4 grid, for the map) of each sensor, views of on
 (consecutive blinks whose corners stayed put), and each pose's transfer error is compared with the others'.
 Each finding that calls for another take becomes one line of `redo`, saying where and what; no line means
 the session was good. The same facts go into the calibration file (`quality`) and onto the quality page.
+
+Some rigs cannot reach the targets whatever the take: an event sensor too coarse for the board's squares, a
+homography target finer than an event pixel, a monitor that scans its blinks over milliseconds, a board phase
+too short to measure the drift. Each is a `Limit`, named from the session's own measurements, with the
+accuracy that rig can expect; a homography the session cannot support at all is refused (`trust_homography`).
 """
 
 from __future__ import annotations
@@ -15,7 +20,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-__all__ = ["QUARTERS", "BoardView", "CalibrationQuality", "assess_quality"]
+from calib.homography import expected_transfer_px
+
+__all__ = ["QUARTERS", "TARGETS", "BoardView", "CalibrationQuality", "HomographyTrust", "Limit", "assess_quality",
+           "square_px", "trust_homography"]
 
 QUARTERS = ("top-left", "top-right", "bottom-left", "bottom-right")
 GRID = 4  # cells per side of the coverage map
@@ -25,6 +33,16 @@ _POSE_OUTLIER = 3.0  # a pose this many times the median transfer error (and ove
 _POSE_FLOOR_PX = 0.5
 _SYNC_OUTLIER = 6.0  # robust standard deviations
 _SYNC_FLOOR_US = 2.0
+
+# What a calibration without the wire is to reach (issue 30): a rig that cannot is named by a Limit.
+TARGETS = {"clock_us": 5.0, "drift_ppm": 0.5, "line_pct": 0.05, "homography_px": 0.2}
+MIN_SQUARE_EVENT_PX = 20.0  # the 9x6 board is not found (or in few views) in the events below this
+EVENT_CORNER_PX = 0.14  # how finely the event side's corners are found (0.08 to 0.2 event px in simulation)
+INLIER_PX = 1.5  # fit_homography's RANSAC threshold: corners further off are the fit's outliers
+REFUSE_PX = 1.0  # a homography expected worse than this over the RS frame is not written
+MIN_TRUSTED_CORNERS = 12  # distinct (pose, corner) pairs: 8 parameters need more than a few
+SCANNING_MONITOR_US = 10_000.0  # board bursts spanning this long: the monitor refreshes its blinks row by row
+MIN_BOARD_PHASE_S = 5.0  # light steps over a shorter span measure the drift coarsely
 
 
 @dataclass
@@ -54,11 +72,42 @@ class PoseQuality:
 
 
 @dataclass
+class Limit:
+    """A target this rig cannot meet, whatever the take: which part, why (the rig's own figures), what to expect."""
+
+    name: str  # short: "coarse event sensor", "sub-event-pixel target", "scanning monitor", "short board phase"
+    part: str  # the calibration part it limits: "homography", "clock", "drift"
+    reason: str
+    expect: str
+
+    @property
+    def line(self) -> str:
+        return f"{self.name} ({self.part}): {self.reason}; expect {self.expect}"
+
+
+@dataclass
+class HomographyTrust:
+    """What the board views support: the homography's expected error over the RS frame, the rig's event px per
+    RS px and board square in event px, and why the homography is refused (None: it is kept)."""
+
+    expected_px: float = float("nan")
+    event_px_per_rs_px: float = float("nan")
+    square_event_px: float = float("nan")
+    poses: int = 0
+    corners: int = 0
+    refused: str | None = None
+    fitted: np.ndarray | None = field(default=None, repr=False)  # a refused fit, for the quality page only
+
+
+@dataclass
 class CalibrationQuality:
     coverage: dict[str, dict]  # sensor -> {"quarters": {name: corners}, "grid": GRIDxGRID counts, "covered_pct"}
     poses: list[PoseQuality] = field(default_factory=list)
     sync: dict = field(default_factory=dict)  # rms_us, max_us, outliers, by_time [[t0_s, t1_s, rms_us, n], ...]
     redo: list[str] = field(default_factory=list)
+    limits: list[Limit] = field(default_factory=list)
+    refused: dict[str, str] = field(default_factory=dict)  # part -> why it was left out of the file
+    expected: dict = field(default_factory=dict)  # figure -> what this session supports (the session's own estimate)
 
     @property
     def complete(self) -> bool:
@@ -66,23 +115,35 @@ class CalibrationQuality:
 
     @property
     def verdict(self) -> str:
+        refused = "".join(f"; {part} REFUSED ({why})" for part, why in self.refused.items())
+        limited = f"; LIMITED by the rig: {' | '.join(lim.line for lim in self.limits)}" if self.limits else ""
         if self.redo:
-            return "redo: " + "; ".join(self.redo)
+            return "redo: " + "; ".join(self.redo) + refused + limited
         worst = max((p.rms_px for p in self.poses), default=0.0)
         return (f"complete: board corners in every quarter of both sensors, {len(self.poses)} poses (worst "
-                f"{worst:.2f} px), sync residual RMS {self.sync.get('rms_us', 0.0):.2f} us")
+                f"{worst:.2f} px), sync residual RMS {self.sync.get('rms_us', 0.0):.2f} us" + refused + limited)
 
     def to_dict(self) -> dict:
         return {"verdict": self.verdict, "complete": self.complete, "redo": list(self.redo),
-                "coverage": self.coverage, "poses": [asdict(p) for p in self.poses], "sync": self.sync}
+                "limits": [asdict(lim) for lim in self.limits], "refused": dict(self.refused),
+                "expected": self.expected, "coverage": self.coverage, "poses": [asdict(p) for p in self.poses],
+                "sync": self.sync}
 
 
 def assess_quality(views: list[BoardView], homography: np.ndarray | None, rs_size: tuple[int, int],
-                   event_size: tuple[int, int], sync=None, line=None,
-                   sync_notes: tuple[str, ...] = ()) -> CalibrationQuality:
+                   event_size: tuple[int, int], sync=None, line=None, sync_notes: tuple[str, ...] = (), *,
+                   trust: HomographyTrust | None = None, board_bursts: dict | None = None,
+                   rs_square_px: float | None = None, span_us: tuple[float, float] | None = None,
+                   homography_tried: bool = True) -> CalibrationQuality:
     """The session's quality from the board views the homography used, the fitted homography (event -> RS),
     the sync (`calib.time_sync.SyncResult`), the line time (`LineTimeResult` or None), and why a finer sync
-    was not had (`sync_notes`, the calibration's own warnings about it)."""
+    was not had (`sync_notes`, the calibration's own warnings about it).
+
+    The rig's limits come from `trust` (`trust_homography`, computed here when not given), the board's
+    bursts in the events (`board_bursts`: {"times": ..., "spans": (starts, ends)}, event clock, us) and the
+    board's square in RS px (`rs_square_px`, for a session whose board the events never showed); the clock's
+    expected error is the largest over `span_us` (the session's first and last event, event clock, us). Without
+    `homography_tried` (the homography was not calibrated from this session) no limit of the board is named."""
     coverage = {"RS camera": _coverage([v.rs_xy for v in views], rs_size),
                 "event sensor": _coverage([v.event_xy for v in views], event_size)}
     quality = CalibrationQuality(coverage=coverage)
@@ -91,13 +152,162 @@ def assess_quality(views: list[BoardView], homography: np.ndarray | None, rs_siz
         quality.redo += _coverage_findings(coverage) + _pose_findings(quality.poses)
     else:
         quality.redo.append("no board view was seen by both cameras: show the blinking board where both see it")
+    trust = trust or trust_homography(views, homography, rs_size)
+    if trust.refused:
+        quality.refused["homography"] = trust.refused
+    if homography_tried:  # a sync-only calibration of a rig with its homography says nothing of the board
+        quality.limits += _homography_limits(trust, rs_size, event_size, rs_square_px)
+    quality.expected.update({k: _rounded(getattr(trust, k)) for k in ("expected_px", "event_px_per_rs_px",
+                                                                       "square_event_px")})
     if sync is not None:
         quality.sync = _sync_summary(sync)
         quality.redo += _sync_findings(sync, quality.sync, sync_notes)
+        quality.limits += _sync_limits(sync, board_bursts or {}, quality.expected, span_us)
     if line is None or not line.edges_used:  # none, or the camera's own figure from the readout records
         quality.redo.append("no line time was measured: end the session with the blinking LED (100 to 300 us "
                             "exposure)")
     return quality
+
+
+def _rounded(value: float) -> float | None:
+    return round(float(value), 4) if np.isfinite(value) else None
+
+
+def trust_homography(views: list[BoardView], homography: np.ndarray | None, rs_size: tuple[int, int],
+                     board_squares: tuple[int, int] = (9, 6)) -> HomographyTrust:
+    """What the board views support, measured from them alone: the homography's expected RMS error over the
+    RS frame (one corner per board corner and pose: the blinks of a held pose repeat the same corners), the
+    event px per RS px at the frame's centre, the board's square in event px; and why it is refused, when
+    the views cannot support it (too few corners, or an expected error over `REFUSE_PX`)."""
+    trust = HomographyTrust()
+    if not views or homography is None:
+        return trust
+    groups = _pose_groups(views)
+    ev, rs, pose = _pose_corners(groups)
+    # The corners the fit kept (its RANSAC threshold): a pose caught mid-move is the fit's outlier, not its error.
+    inlier = _transfer_errors(homography, ev, rs) <= INLIER_PX
+    ev, rs = ev[inlier], rs[inlier]
+    trust.poses, trust.corners = len(np.unique(pose[inlier])), len(ev)
+    trust.expected_px = expected_transfer_px(ev, rs, homography, rs_size)
+    trust.event_px_per_rs_px = _event_px_per_rs_px(homography, rs_size)
+    trust.square_event_px = square_px(views, board_squares[0] - 1)
+    covered = _coverage([rs], rs_size)["covered_pct"]
+    what = f"{trust.corners} board corners from {trust.poses} pose(s), covering {covered:.0f}% of the RS frame"
+    if trust.corners < MIN_TRUSTED_CORNERS:
+        trust.refused = f"only {what}; at least {MIN_TRUSTED_CORNERS} corners are needed"
+    elif not trust.expected_px <= REFUSE_PX:
+        trust.refused = f"{what}: expected {trust.expected_px:.2f} px off over the frame, over {REFUSE_PX:g} px"
+    return trust
+
+
+def _pose_corners(groups: list[list[BoardView]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each pose's corners, averaged over its blinks: (event xy, RS xy, pose index), one row per (pose, id)."""
+    ev, rs, pose = [], [], []
+    for k, group in enumerate(groups):
+        ids = np.concatenate([v.ids for v in group])
+        e, r = np.concatenate([v.event_xy for v in group]), np.concatenate([v.rs_xy for v in group])
+        for i in np.unique(ids):
+            ev.append(e[ids == i].mean(axis=0))
+            rs.append(r[ids == i].mean(axis=0))
+            pose.append(k)
+    return np.array(ev).reshape(-1, 2), np.array(rs).reshape(-1, 2), np.array(pose, int)
+
+
+def _event_px_per_rs_px(homography: np.ndarray, rs_size) -> float:
+    """The event sensor's linear scale against the RS camera's, at the RS frame's centre."""
+    inv = np.linalg.inv(homography)
+    c = np.array([(rs_size[0] - 1) / 2, (rs_size[1] - 1) / 2, 1.0])
+    w = inv[2] @ c
+    e = (inv[:2] @ c) / w
+    jac = (inv[:2, :2] - np.outer(e, inv[2, :2])) / w
+    return float(np.sqrt(abs(np.linalg.det(jac))))
+
+
+def square_px(views: list[BoardView], columns: int) -> float:
+    """The board's square in event px: corner distances over their distances on the board (squares)."""
+    per_view = []
+    for v in views:
+        grid = np.stack([v.ids % columns, v.ids // columns], axis=1).astype(float)
+        i, j = np.triu_indices(len(v.ids), 1)
+        on_board = np.linalg.norm(grid[i] - grid[j], axis=1)
+        if len(i):
+            per_view.append(np.median(np.linalg.norm(v.event_xy[i] - v.event_xy[j], axis=1) / on_board))
+    return float(np.median(per_view)) if per_view else float("nan")
+
+
+def _homography_limits(trust: HomographyTrust, rs_size, event_size, rs_square_px: float | None) -> list[Limit]:
+    """A board too fine for the event sensor, a target finer than its corners can be found, too few corners."""
+    rig = f"events {event_size[0]}x{event_size[1]} behind RS {rs_size[0]}x{rs_size[1]}"
+    limits = []
+    ratio = trust.event_px_per_rs_px
+    bound = min(event_size[0] / rs_size[0], event_size[1] / rs_size[1])  # the events see all of the RS field
+    square = trust.square_event_px if np.isfinite(trust.square_event_px) else (
+        rs_square_px * bound if rs_square_px else float("nan"))
+    unmet = trust.refused or not trust.corners or trust.expected_px > TARGETS["homography_px"]
+    if unmet and (square < MIN_SQUARE_EVENT_PX or (not trust.corners and not rs_square_px and bound < 0.5)):
+        size = f"board squares of {square:.0f} event px" if np.isfinite(square) else "board squares"
+        ratio_text = f"{ratio:.2f}" if np.isfinite(ratio) else f"at most {bound:.2f}"
+        limits.append(Limit("coarse event sensor", "homography",
+                            f"{size} ({ratio_text} event px per RS px: {rig}), under the "
+                            f"{MIN_SQUARE_EVENT_PX:.0f} the board needs to be found in the events",
+                            "no homography from this board: show one with fewer, larger squares, or fill the "
+                            "view with it" if trust.refused or not trust.corners else
+                            f"about {trust.expected_px:.2f} px over the RS frame from the few views found"))
+    elif np.isfinite(ratio) and TARGETS["homography_px"] * ratio < EVENT_CORNER_PX:
+        floor_rs = EVENT_CORNER_PX / ratio
+        expect = max(trust.expected_px, floor_rs)
+        limits.append(Limit("sub-event-pixel target", "homography",
+                            f"{ratio:.2f} event px per RS px ({rig}): {TARGETS['homography_px']:g} RS px is "
+                            f"{TARGETS['homography_px'] * ratio:.2f} event px, finer than the "
+                            f"{EVENT_CORNER_PX:g} event px the event side's corners are found to",
+                            f"about {expect:.2f} RS px ({expect * ratio:.2f} event px) over the RS frame"))
+    elif not trust.refused and trust.expected_px > TARGETS["homography_px"]:
+        limits.append(Limit("few board corners", "homography",
+                            f"{trust.corners} corners from {trust.poses} poses support no better",
+                            f"about {trust.expected_px:.2f} px over the RS frame"))
+    return limits
+
+
+def _sync_limits(sync, bursts: dict, expected: dict, span_us) -> list[Limit]:
+    """A monitor whose blinks scan over ms, and a board phase too short for the drift (from the events)."""
+    clock_us, drift_ppm = _sync_expectation(sync, span_us)
+    expected.update(clock_us=_rounded(clock_us), drift_ppm=_rounded(drift_ppm))
+    times = np.asarray(bursts.get("times", ()), float)
+    starts, ends = (np.asarray(a, float) for a in bursts.get("spans", ((), ())))
+    scan_us = float(np.median(ends - starts)) if len(starts) else 0.0
+    phase_s = float(np.ptp(times)) / 1e6 if len(times) > 1 else 0.0
+    expected.update(monitor_scan_ms=round(scan_us / 1e3, 2), board_phase_s=round(phase_s, 3))
+    method = str(getattr(sync.method, "value", sync.method))
+    if method in ("triggers", "sync markers"):  # the wire (or a sync box) times the clock, not the light steps
+        return []
+    at = (f"the clock within about {clock_us:.1f} us and the drift within {drift_ppm:.2f} ppm (3 sigma of this "
+          "session's sync residuals)") if method in _FINE_SYNC else \
+        "the clock to 0.2 ms at best: the light-step fit failed"
+    limits = []
+    if scan_us >= SCANNING_MONITOR_US:
+        limits.append(Limit("scanning monitor", "clock", f"the board's monitor scans each blink over "
+                            f"{scan_us / 1e3:.0f} ms (its bursts in the events last that long), so a blink times "
+                            "the clock to a part of that", at))
+    if len(times) > 1 and phase_s < MIN_BOARD_PHASE_S:
+        limits.append(Limit("short board phase", "drift", f"the board blinked over only {phase_s:.1f} s (poses of "
+                            f"about {phase_s / 6:.2f} s), under the {MIN_BOARD_PHASE_S:g} s the drift needs", at))
+    return limits
+
+
+def _sync_expectation(sync, span_us=None) -> tuple[float, float]:
+    """3 sigma of the clock (largest over `span_us`, else the residuals' span, us) and of the drift (ppm), from
+    the residuals' scatter: a straight-line fit's standard errors (the residuals are not all independent: a
+    guide, not a bound)."""
+    r = np.asarray(sync.residuals_us, float)
+    t = np.asarray(sync.residual_times_us, float)
+    if len(r) < 3 or len(t) != len(r) or np.ptp(t) <= 0:
+        return float("nan"), float("nan")
+    s = float(np.sqrt(np.sum(r ** 2) / (len(r) - 2)))
+    spread = float(np.sum((t - t.mean()) ** 2))
+    slope = s / np.sqrt(spread)
+    ends = np.asarray(span_us if span_us is not None else (t.min(), t.max()), float)
+    clock = np.sqrt(s ** 2 / len(r) + np.max((np.r_[ends, t] - t.mean()) ** 2) * slope ** 2)
+    return 3 * float(clock), 3e6 * float(slope)
 
 
 def _coverage(points: list[np.ndarray], size: tuple[int, int]) -> dict:
@@ -115,13 +325,7 @@ def _coverage(points: list[np.ndarray], size: tuple[int, int]) -> dict:
 
 
 def _poses(views: list[BoardView], homography: np.ndarray | None, rs_size) -> list[PoseQuality]:
-    """Consecutive views of a board that did not move are one pose."""
-    groups: list[list[BoardView]] = []
-    for view in views:
-        if groups and _moved_px(groups[-1][-1], view) <= _SAME_POSE_PX:
-            groups[-1].append(view)
-        else:
-            groups.append([view])
+    groups = _pose_groups(views)
     t0 = views[0].t_on_us
     poses = []
     for k, group in enumerate(groups):
@@ -136,6 +340,17 @@ def _poses(views: list[BoardView], homography: np.ndarray | None, rs_size) -> li
     return poses
 
 
+def _pose_groups(views: list[BoardView]) -> list[list[BoardView]]:
+    """Consecutive views of a board that did not move are one pose."""
+    groups: list[list[BoardView]] = []
+    for view in views:
+        if groups and _moved_px(groups[-1][-1], view) <= _SAME_POSE_PX:
+            groups[-1].append(view)
+        else:
+            groups.append([view])
+    return groups
+
+
 def _moved_px(a: BoardView, b: BoardView) -> float:
     common, ia, ib = np.intersect1d(a.ids, b.ids, return_indices=True)
     if len(common) < 4:
@@ -144,8 +359,12 @@ def _moved_px(a: BoardView, b: BoardView) -> float:
 
 
 def _transfer_rms(homography: np.ndarray, event_xy: np.ndarray, rs_xy: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(_transfer_errors(homography, event_xy, rs_xy) ** 2)))
+
+
+def _transfer_errors(homography: np.ndarray, event_xy: np.ndarray, rs_xy: np.ndarray) -> np.ndarray:
     p = homography @ np.vstack([event_xy.T, np.ones(len(event_xy))])
-    return float(np.sqrt(np.mean(np.sum((p[:2] / p[2] - rs_xy.T) ** 2, axis=0))))
+    return np.linalg.norm(p[:2] / p[2] - rs_xy.T, axis=0)
 
 
 def _quarter(xy: np.ndarray, size) -> str:

@@ -42,10 +42,21 @@ def write_quality_page(calibration_path: str | os.PathLike, quality) -> Path:
 
 
 def _verdict(quality) -> str:
-    if quality.complete:
-        return f'<div class="verdict ok"><b>Good.</b> {html.escape(quality.verdict)}</div>'
+    limits = _limits(quality)
+    if quality.complete and not quality.refused:
+        return f'<div class="verdict ok"><b>Good.</b> {html.escape(quality.verdict)}</div>' + limits
     items = "".join(f"<li>{html.escape(line)}</li>" for line in quality.redo)
-    return f'<div class="verdict redo"><b>Redo before you rely on it:</b><ul>{items}</ul></div>'
+    items += "".join(f"<li>{html.escape(part)} refused, not written: {html.escape(why)}</li>"
+                     for part, why in quality.refused.items())
+    return f'<div class="verdict redo"><b>Redo before you rely on it:</b><ul>{items}</ul></div>' + limits
+
+
+def _limits(quality) -> str:
+    """What this rig cannot reach whatever the take (calib.quality.Limit), and what it can."""
+    if not quality.limits:
+        return ""
+    items = "".join(f"<li>{html.escape(limit.line)}</li>" for limit in quality.limits)
+    return f'<div class="verdict redo"><b>Limited by the rig:</b><ul>{items}</ul></div>'
 
 
 def _coverage(quality) -> list[str]:

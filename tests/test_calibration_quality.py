@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from calib.quality import BoardView, assess_quality
 from calib.time_sync import SyncMethod, SyncResult
@@ -82,3 +83,123 @@ def test_a_coarse_clock_is_a_thing_to_redo_with_its_reason():
     assert q.redo == ["the clock is from bands only, good to 0.2 ms at best, not microseconds (no light-step sync "
                       "(too few steps); the clock is from bands only): wire ExposureActive to Trigger In, or record "
                       "the blinking board and LED again"]
+
+
+# --- what a session cannot support, and what a rig cannot reach (issue 30) -------------------------------------
+def _board_view(t_us: float, origin, square_rs: float, h_event_to_rs: np.ndarray, noise_px: float, rng,
+                cols=range(8), rows=range(5)) -> BoardView:
+    """A 9x6 ChArUco board's inner corners (ids row * 8 + column) at `origin`, squares of `square_rs` RS px."""
+    ids = np.array([r * 8 + c for r in rows for c in cols])
+    rs = np.array([[origin[0] + square_rs * (i % 8), origin[1] + square_rs * (i // 8)] for i in ids], float)
+    p = np.linalg.inv(h_event_to_rs) @ np.vstack([rs.T, np.ones(len(rs))])
+    ev = (p[:2] / p[2]).T + rng.normal(0, noise_px, rs.shape)
+    return BoardView(t_us, [int(t_us // 50_000)], ids, ev, rs)
+
+
+def _truth_rms(h_fit: np.ndarray, h_true: np.ndarray, size) -> float:
+    gx, gy = np.meshgrid(np.linspace(0, size[0] - 1, 33), np.linspace(0, size[1] - 1, 19))
+    p = np.stack([gx.ravel(), gy.ravel(), np.ones(gx.size)])
+    q = np.linalg.inv(h_true) @ p
+    back = h_fit @ (q / q[2])
+    return float(np.sqrt(np.mean(np.sum((back[:2] / back[2] - p[:2]) ** 2, axis=0))))
+
+
+def test_a_homography_from_a_few_corners_of_one_pose_is_refused_with_its_reason():
+    # Issue 30's rig 15: 8 corners of one pose (a coarse event sensor) fitted a homography 72.9 px off,
+    # and the file kept it. Here too the fit to them is far off, and it is refused, saying why.
+    from calib.homography import fit_homography
+    from calib.quality import trust_homography
+
+    rng = np.random.default_rng(3)
+    views = [_board_view(2e5 * b, (200, 100), 30.0, H_EVENT_TO_RS, 0.15, rng, cols=(2, 5), rows=(0, 1))
+             for b in range(2)]
+    fit = fit_homography([(v.event_xy, v.rs_xy) for v in views])
+    assert _truth_rms(fit.homography_event_to_rs, H_EVENT_TO_RS, RS) > 1.0  # the silent wrong number
+    trust = trust_homography(views, fit.homography_event_to_rs, RS)
+    assert trust.corners == 4 and trust.poses == 1
+    assert trust.refused.startswith("only 4 board corners from 1 pose(s)")
+    q = assess_quality(views, fit.homography_event_to_rs, RS, EV, line=_Line(), trust=trust)
+    assert q.refused == {"homography": trust.refused} and "homography REFUSED (only 4 board corners" in q.verdict
+    assert q.to_dict()["refused"]["homography"] == trust.refused
+
+
+def test_the_expected_homography_error_is_measured_from_the_views_and_follows_the_truth():
+    from calib.homography import fit_homography
+    from calib.quality import trust_homography
+
+    rng = np.random.default_rng(4)
+    origins = [(20, 20), (400, 20), (20, 250), (400, 250), (200, 130), (300, 60)]
+    field = [_board_view(1e6 * k + 2e5 * b, o, 28.0, H_EVENT_TO_RS, 0.1, rng) for k, o in enumerate(origins)
+             for b in range(3)]
+    patch = [_board_view(2e5 * b, (250, 150), 12.0, H_EVENT_TO_RS, 0.1, rng) for b in range(3)]
+    for views, low, high in ((field, 0.0, 0.2), (patch, 0.2, REFUSE_PX_OR_MORE)):
+        fit = fit_homography([(v.event_xy, v.rs_xy) for v in views])
+        trust = trust_homography(views, fit.homography_event_to_rs, RS)
+        truth = _truth_rms(fit.homography_event_to_rs, H_EVENT_TO_RS, RS)
+        assert low < trust.expected_px < high and truth / 3 < trust.expected_px < 3 * truth
+    assert trust.refused and "expected" in trust.refused  # the patch: 40 corners, but all in 7% of the frame
+
+
+REFUSE_PX_OR_MORE = np.inf
+
+
+def test_a_sub_event_pixel_target_and_a_coarse_event_sensor_are_named_from_the_views():
+    from calib.homography import fit_homography
+
+    rng = np.random.default_rng(5)
+    origins = [(20, 20), (400, 20), (20, 250), (400, 250), (200, 130), (300, 60)]
+    views = [_board_view(1e6 * k, o, 40.0, H_EVENT_TO_RS, 0.05, rng, cols=range(5), rows=range(3))
+             for k, o in enumerate(origins)]
+    fit = fit_homography([(v.event_xy, v.rs_xy) for v in views])
+    q = assess_quality(views, fit.homography_event_to_rs, RS, EV, line=_Line())
+    assert [(lim.name, lim.part) for lim in q.limits] == [("sub-event-pixel target", "homography")]
+    assert q.expected["event_px_per_rs_px"] == pytest.approx(np.sqrt(0.5 * 2 / 3), abs=0.01)
+    sub = q.limits[0]
+    assert sub.reason.startswith("0.58 event px per RS px") and "0.2 RS px is 0.12 event px" in sub.reason
+    assert "RS px (" in sub.expect and "event px) over the RS frame" in sub.expect and "LIMITED by the rig" in q.verdict
+    # 25 RS px squares at 0.58 event px per RS px: 12.5 to 16.7 event px, under the 20 the board needs in the events;
+    # found in one pose only (as a coarse sensor does), no homography from it.
+    few = [_board_view(2e5 * b, (200, 100), 25.0, H_EVENT_TO_RS, 0.15, rng, cols=(2, 5), rows=(0, 1))
+           for b in range(2)]
+    fit = fit_homography([(v.event_xy, v.rs_xy) for v in few])
+    q = assess_quality(few, fit.homography_event_to_rs, RS, EV, line=_Line())
+    assert [lim.name for lim in q.limits] == ["coarse event sensor"] and "homography" in q.refused
+    assert 12.5 <= q.expected["square_event_px"] <= 16.7  # 0.5 event px per RS px across, 0.67 down
+    assert " event px per RS px: events 320x240 behind RS 640x360), under the 20" in q.limits[0].reason
+    assert q.limits[0].expect.startswith("no homography from this board")
+    # Never seen in the events: the bound from the sizes, and the board's squares measured in the RS frames.
+    q = assess_quality([], None, RS, EV, line=_Line(), rs_square_px=30.0)
+    assert [lim.name for lim in q.limits] == ["coarse event sensor"]
+    assert q.limits[0].reason.startswith("board squares of 15 event px (at most 0.50 event px per RS px")
+    fine = np.diag([1 / 0.95, 1 / 0.95, 1.0])  # 0.95 event px per RS px: the target is within reach
+    views = [_board_view(1e6 * k, o, 40.0, fine, 0.05, rng, cols=range(5), rows=range(3))
+             for k, o in enumerate(origins)]
+    fit = fit_homography([(v.event_xy, v.rs_xy) for v in views])
+    assert assess_quality(views, fit.homography_event_to_rs, RS, (640, 360), line=_Line()).limits == []
+    assert assess_quality([], None, RS, (640, 360), line=_Line(), rs_square_px=30.0).limits == []
+
+
+def test_a_scanning_monitor_and_a_short_board_phase_are_named_without_the_wire():
+    views = [v for k, c in enumerate(CENTRES) for v in _pose(k, c)]
+    rng = np.random.default_rng(6)
+    t = np.sort(rng.uniform(0, 7e6, 80))
+    sync = SyncResult(scale=1.0, offset_us=0.0, method=SyncMethod.LIGHT_STEPS, pairs=80, residuals_us=
+                      rng.normal(0, 1.0, 80).tolist(), residual_times_us=t.tolist())
+    blinks = np.arange(0, 3e6, 1.25e5)
+    scanning = {"times": blinks, "spans": (blinks - 1000, blinks + 17_000)}
+    q = assess_quality(views, H_EVENT_TO_RS, RS, EV, sync=sync, line=_Line(), board_bursts=scanning,
+                       span_us=(0.0, 7e6))
+    named = {lim.name: lim for lim in q.limits if lim.part != "homography"}
+    assert sorted(named) == ["scanning monitor", "short board phase"]
+    assert "scans each blink over 18 ms" in named["scanning monitor"].reason
+    assert "the board blinked over only 2.9 s" in named["short board phase"].reason
+    assert q.expected["monitor_scan_ms"] == 18.0 and 0.0 < q.expected["drift_ppm"] < 1.0
+    assert "drift within" in named["short board phase"].expect
+    blinks = np.arange(0, 6e6, 1.25e5)
+    still = {"times": blinks, "spans": (blinks - 2500, blinks + 2500)}
+    q = assess_quality(views, H_EVENT_TO_RS, RS, EV, sync=sync, line=_Line(), board_bursts=still)
+    assert [lim.name for lim in q.limits if lim.part != "homography"] == []
+    wired = SyncResult(scale=1.0, offset_us=0.0, method=SyncMethod.TRIGGERS, pairs=80,
+                       residuals_us=sync.residuals_us, residual_times_us=sync.residual_times_us)
+    q = assess_quality(views, H_EVENT_TO_RS, RS, EV, sync=wired, line=_Line(), board_bursts=scanning)
+    assert [lim.name for lim in q.limits if lim.part != "homography"] == []  # the wire times the clock

@@ -11,7 +11,9 @@ Each step prints its residuals and saves a plot beside the calibration file (cal
 a quality page (calib.quality.html: coverage of each sensor, error per pose, sync over time, and what
 to redo); the calibration file holds the same verdict under "quality".
 Every step is `calib.calibrate.calibrate_rig` (the steps need each other), recording only its part;
-the last line says where each part came from.
+the last line says where each part came from. A homography the board views cannot support is refused (left
+out of the file, with its reason), and a target the rig cannot reach is a `limit:` line (and in the file's
+"quality" "limits"), naming the rig's figures and the accuracy it can expect.
 """
 
 from __future__ import annotations
@@ -120,6 +122,8 @@ def run_step(args: argparse.Namespace) -> int:
         print(f"homography: {homography.inliers}/{homography.correspondences} corners from "
               f"{len(result.board_views)} board views, RMS transfer {homography.rms_px:.3f} px, "
               f"mirrored={homography.mirrored}")
+    for part, why in result.quality.refused.items():
+        print(f"{part}: REFUSED, not written ({why})")
     kept = cal.RigCalibration(sync=sync if "sync" in parts else None,
                               line=line if "line_time" in parts else None,
                               homography=homography if "homography" in parts else None,
@@ -134,6 +138,8 @@ def run_step(args: argparse.Namespace) -> int:
         page = write_quality_page(args.out, result.quality)
     kept.save(args.out, data)
     print(f"quality: {result.quality.verdict}" + (f" (see {page})" if page else ""))
+    for limit in result.quality.limits:  # what this rig cannot reach whatever the take, and what it can
+        print(f"limit: {limit.line}")
     print(f"wrote {args.out}; " + "; ".join(f"session {source}" if part == "session" else
                                           f"{part.replace('_', ' ')} from {source}"
                                           for part, source in kept.sources.items()))
