@@ -23,6 +23,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from drivers import evt2, evt3
 from drivers.codecs import CODECS, codec_named
 
 __all__ = ["TIME_BASE_PERIOD_US", "TimeBaseTracker", "UNKNOWN"]
@@ -31,10 +32,11 @@ UNKNOWN = 0  # no TIME_HIGH yet, or the packet starts mid-word: a reader starts 
 # How far past its time base a packet's first events can lie: one TIME_HIGH step (4096 us in EVT 3.0).
 TIME_BASE_PERIOD_US = {c.name: c.time_high_us for c in CODECS.values()}
 
-_EVT3_HALF_RANGE = 2048
-_EVT2_HIGH_MASK = (1 << 28) - 1
-_EVT2_MAX_TIMESTAMP = _EVT2_HIGH_MASK << 6
-_EVT2_LOOP_MARGIN_US = 10_000  # as drivers/evt2.py: a wrap is a fall from near the top
+# The decoders' own wrap rules' constants: the tracker must count wraps exactly as they do.
+_EVT3_HALF_RANGE = evt3._HALF_RANGE
+_EVT2_HIGH_MASK = evt2._HIGH_MASK
+_EVT2_MAX_TIMESTAMP = evt2._MAX_TIMESTAMP
+_EVT2_LOOP_MARGIN_US = evt2._EVT2_LOOP_MARGIN_US
 
 
 @nb.njit(cache=True, nogil=True)
