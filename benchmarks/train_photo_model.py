@@ -6,8 +6,9 @@
 
 Steps, each resumable (rerun the same command after a stop and it goes on where it was):
 
-1. **Data** (`OUT/data`): photograph training samples (`inference.dataset --textures photos`: the
-   installed photographs' train side, the fitted sensor noise, 0.4-1.2 event px per RS px) and a
+1. **Data** (`OUT/data`): photograph training samples at the public benchmarks' motion (`inference.dataset
+   --textures benchmark`: the installed photographs' train side, skews of 3 to 45 px, exposures 0 to 2 ms, the
+   fitted sensor noise and a third noisy sensors, 0.4-1.2 event px per RS px; issue 28) and a
    quarter as many built-in-texture samples, so the model keeps what it knew; shards written in
    parallel on every core, existing shards skipped.
 2. **Training** (`OUT/run-SIZE`): each size in `--sizes` (small: width 8, 0.62 M parameters, today's
@@ -18,7 +19,7 @@ Steps, each resumable (rerun the same command after a stop and it goes on where 
 4. **Evaluation**: the four held-out sets (simulated clean / noisy, photographs clean / noisy) with
    their per-subset tables, into each model's card, plus the CPU time per GS frame at 640x360 on 2
    threads (and on the GPU, where there is one). The last lines name the best model whose CPU time
-   is within 1 s per GS frame: the one to bundle (copy its files over `inference/models/evunroll-small.*`).
+   is within 0.6 s per GS frame: the one to bundle (copy its files over `inference/models/evunroll-small.*`).
 
 Needs the photographs installed (`make system-packages`), or on a machine that cannot install them a copy
 (`python -m inference.photos --copy-to data/photos` here, carry `data/photos`, and run with
@@ -41,7 +42,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 STAGE_SHARES = (0.35, 0.35, 0.18, 0.12)  # flow, synthesis, refine, joint
-CPU_LIMIT_MS = 1000.0  # the bundled model's CPU cost at 640x360, 8 targets, 2 threads
+CPU_LIMIT_MS = 600.0  # the bundled model's CPU cost at 640x360, 8 targets, 2 threads (issue 28)
 
 
 @dataclass(frozen=True)
@@ -91,7 +92,7 @@ def make_data(out: Path, budget: Budget, workers: int, log) -> None:
             "(python -m inference.photos --copy-to DIR)")
     out.mkdir(parents=True, exist_ok=True)
     jobs = []
-    for textures, total, prefix in (("photos", budget.photo_samples, "photos-train"),
+    for textures, total, prefix in (("benchmark", budget.photo_samples, "benchmark-train"),
                                     ("builtin", budget.builtin_samples, "train")):
         for first in range(0, total, budget.per_shard):
             if not (out / f"{prefix}-{first:06d}.npz").exists():
@@ -161,9 +162,9 @@ def evaluate_model(model: Path, data: Path, budget: Budget, log) -> dict:
 
     sizes = None
     if budget.eval_samples is not None:
-        from inference.evaluate import HELD_OUT, PHOTO_HELD_OUT
+        from inference.evaluate import BENCHMARK_HELD_OUT, HELD_OUT, PHOTO_HELD_OUT
 
-        sizes = {name: budget.eval_samples for name in (*HELD_OUT, *PHOTO_HELD_OUT)}
+        sizes = {name: budget.eval_samples for name in (*HELD_OUT, *PHOTO_HELD_OUT, *BENCHMARK_HELD_OUT)}
         data = data / f"first-{budget.eval_samples}"  # apart from the full sets (see inference.evaluate)
     unroller = Unroller.load(model)
     scored = evaluate_sets(unroller, data, sizes=sizes, log=log)
@@ -277,10 +278,10 @@ def main() -> None:
             results[size] = evaluate_model(model, args.out / "eval", budget, log)
     if results:
         fits = {s: r for s, r in results.items() if r["ms_per_gs_frame_cpu"] <= CPU_LIMIT_MS and
-                "photos-clean" in r["sets"]}
-        if fits:
-            best = max(fits, key=lambda s: fits[s]["sets"]["photos-clean"]["full"]["psnr"])
-            log(f"bundle: evunroll-photo-{best} (best photos-clean PSNR within {CPU_LIMIT_MS:.0f} ms per GS frame)")
+                "bench-clean" in r["sets"]}
+        if fits:  # judged at the benchmarks' motion, where issue 28 measured the gap
+            best = max(fits, key=lambda s: fits[s]["sets"]["bench-clean"]["full"]["psnr"])
+            log(f"bundle: evunroll-photo-{best} (best bench-clean PSNR within {CPU_LIMIT_MS:.0f} ms per GS frame)")
             if args.bundle:
                 bundle(best, args.out, log)
         else:

@@ -38,8 +38,9 @@ from inference.errors import DataError
 from inference.photos import photo_split
 from inference.representations import RSTiming
 
-__all__ = ["HELD_OUT_TEXTURES", "MOTIONS", "PHOTO_SPLITS", "PHOTO_TARGET_ROWS", "SPLITS", "Sample", "crop_sample",
-           "make_sample", "motion_of", "photo_config", "random_config", "split_configs", "true_calibration"]
+__all__ = ["BENCHMARK_SPLITS", "HELD_OUT_TEXTURES", "MOTIONS", "PHOTO_SPLITS", "PHOTO_TARGET_ROWS", "SPLITS", "Sample",
+           "benchmark_config", "crop_sample", "make_sample", "motion_of", "photo_config", "random_config",
+           "split_configs", "true_calibration"]
 
 HELD_OUT_TEXTURES = ("astronaut", "chelsea", "coffee", "grass")
 TRAIN_TEXTURES = tuple(t for t in TEXTURES if t not in HELD_OUT_TEXTURES)
@@ -51,6 +52,13 @@ SPLITS = {"train": (0, 1_000_000, TRAIN_TEXTURES, False),
 PHOTO_SPLITS = {"train": (4_000_000, 5_000_000, "train", False),
                 "test-clean": (5_000_000, 5_001_000, "eval", False),
                 "test-noisy": (6_000_000, 6_001_000, "eval", True)}
+# The same photographs at the public benchmarks' motion (issue 28): skews of 3 to 45 px over the readout and
+# exposures of 0 to 2 ms, where the RS input scores 19 to 24 dB as on Fastec-RS, Gev-RS and rsgen's defaults.
+# Training mixes the sensors (noisy None): a third of its rigs have the noisy side's sensor.
+BENCHMARK_SPLITS = {"train": (7_000_000, 8_000_000, "train", None),
+                    "test-clean": (8_000_000, 8_001_000, "eval", False),
+                    "test-noisy": (9_000_000, 9_001_000, "eval", True)}
+BENCHMARK_SKEW_PX = (3.0, 45.0)
 PHOTO_TARGET_ROWS = (0.0, 0.5, 1.0)  # held-out photograph targets: the first, middle and last row's time
 # The motion subsets of the evaluation tables, by scene: the whole view moves (pan: shake, rotation, zoom),
 # only an object moves (a fan in front of a still background), or both (objects over a slow pan).
@@ -126,8 +134,32 @@ def photo_config(seed: int, *, textures: tuple[str, ...], noisy: bool = False,
     return dataclasses.replace(base, events=ev)
 
 
+def benchmark_config(seed: int, *, textures: tuple[str, ...], noisy: bool | None = False,
+                     size: tuple[int, int] = (192, 128)) -> SimConfig:
+    """`photo_config` at the benchmarks' motion: the speed is drawn as a skew in pixels over the readout.
+
+    The skew (speed x readout) is log-uniform in `BENCHMARK_SKEW_PX`: in pixels, because a convolutional
+    model meets displacements in pixels whatever the frame size (40 px at 640x360 is 40 px here too). The
+    exposure is near zero for a third of the rigs (sharp rows, rsgen's default) and up to 2 ms otherwise.
+    `noisy` None: the noisy sensor for a third of the seeds, drawn from the seed.
+    """
+    rng = np.random.default_rng([seed, 28])  # its own stream: photo_config's draws stay what they were
+    if noisy is None:
+        noisy = bool(rng.random() < 1 / 3)
+    base = photo_config(seed, textures=textures, noisy=noisy, size=size)
+    skew = float(np.exp(rng.uniform(*np.log(BENCHMARK_SKEW_PX))))
+    exposure_ns = int(rng.uniform(10_000, 100_000) if rng.random() < 1 / 3 else rng.uniform(100_000, 2_000_000))
+    rs = base.rs
+    readout_s = (rs.height - 1) * rs.line_time_ns / 1e9
+    fps = min(60.0, 0.9e9 / ((rs.height - 1) * rs.line_time_ns + exposure_ns))
+    scene = dataclasses.replace(base.scene, speed=skew / readout_s)
+    return dataclasses.replace(base, scene=scene, rs=dataclasses.replace(rs, exposure_ns=exposure_ns, fps=fps))
+
+
 def split_configs(split: str, textures: str = "builtin"):
-    """(first seed, end, config maker, target rows) of a split; `textures` "builtin" or "photos".
+    """(first seed, end, config maker, target rows) of a split; `textures` "builtin", "photos" or "benchmark".
+
+    "benchmark" is the photographs at the public benchmarks' motion (`benchmark_config`).
 
     Raises:
         DataError: photographs asked for but none installed for that side of the split.
@@ -135,14 +167,15 @@ def split_configs(split: str, textures: str = "builtin"):
     if textures == "builtin":
         lo, hi, names, noisy = SPLITS[split]
         return lo, hi, lambda seed: random_config(seed, textures=names, noisy=noisy), None
-    if textures != "photos":
-        raise ValueError(f"textures must be builtin or photos, not {textures!r}")
-    lo, hi, side, noisy = PHOTO_SPLITS[split]
+    if textures not in ("photos", "benchmark"):
+        raise ValueError(f"textures must be builtin, photos or benchmark, not {textures!r}")
+    lo, hi, side, noisy = (PHOTO_SPLITS if textures == "photos" else BENCHMARK_SPLITS)[split]
     names = photo_split(side)
     if side == "train":
         names = (*names, "dead_leaves")  # procedural natural-image statistics beside the photographs
     rows = None if side == "train" else PHOTO_TARGET_ROWS
-    return lo, hi, lambda seed: photo_config(seed, textures=names, noisy=noisy), rows
+    maker = photo_config if textures == "photos" else benchmark_config
+    return lo, hi, lambda seed: maker(seed, textures=names, noisy=noisy), rows
 
 
 def motion_of(config: SimConfig) -> str:
@@ -227,7 +260,7 @@ def write_split(out: Path, split: str, samples: int, *, first: int = 0, per_shar
         arrays = {}
         for k in range(shard, min(end, shard + per_shard)):
             arrays.update(make_sample(config_of(lo + k), rows=rows).to_arrays(f"{k}_"))
-        path = out / f"{'photos-' if textures == 'photos' else ''}{split}-{shard:06d}.npz"
+        path = out / f"{'' if textures == 'builtin' else textures + '-'}{split}-{shard:06d}.npz"
         np.savez_compressed(path, **arrays)
         written.append(path)
     return written
@@ -252,9 +285,10 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--first", type=_at_least(0), default=0,
                         help="index of the first sample (to write a split in parts)")
-    parser.add_argument("--textures", choices=("builtin", "photos"), default="builtin",
+    parser.add_argument("--textures", choices=("builtin", "photos", "benchmark"), default="builtin",
                         help="scene textures: scikit-image's and procedural ones, or the installed photographs "
-                             "(python -m inference.photos lists them) with the fitted sensor noise")
+                             "(python -m inference.photos lists them) with the fitted sensor noise, or those "
+                             "photographs at the public benchmarks' motion (skews of 3 to 45 px, exposures 0-2 ms)")
     parser.add_argument("--per-shard", type=_at_least(1), default=50, help="samples per .npz file")
     args = parser.parse_args()
     try:

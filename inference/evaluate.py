@@ -12,7 +12,9 @@ Where photographs are installed (`inference.photos`, `make system-packages`), tw
 scored: photographs the training split never uses, with the fitted sensor noise (clean) and with
 4-20x its background rates (noisy), targets at the first, middle and last row's time. Every set
 also gets a per-subset table (`subset_table`): global / object / mixed motion and, where the
-targets are rows, first / middle / last row, with the RS input and Eq. 4 beside the model.
+targets are rows, first / middle / last row, with the RS input and Eq. 4 beside the model. The same two
+photograph sets are also made at the public benchmarks' motion (`bench-clean`, `bench-noisy`: skews of 3 to
+45 px, exposures 0 to 2 ms, RS input near 20 dB; issue 28).
 """
 
 from __future__ import annotations
@@ -36,12 +38,14 @@ from inference.scoring import psnr
 from inference.train import load_samples
 from inference.unroller import BUNDLED_MODEL, Unroller
 
-__all__ = ["METHODS", "PHOTO_HELD_OUT", "evaluate_samples", "psnr", "score_frames", "subset_table", "time_per_frame",
-           "timing_frame", "write_card"]
+__all__ = ["BENCHMARK_HELD_OUT", "METHODS", "PHOTO_HELD_OUT", "evaluate_samples", "psnr", "score_frames",
+           "subset_table", "time_per_frame", "timing_frame", "write_card"]
 
 METHODS = ("rs", "physics", "flow", "synthesis", "full")
 HELD_OUT = {"test-clean": 60, "test-noisy": 60}
 PHOTO_HELD_OUT = {"photos-clean": ("test-clean", 60), "photos-noisy": ("test-noisy", 60)}  # set: (split, samples)
+# The same held-out photographs at the public benchmarks' motion (`inference.dataset.benchmark_config`).
+BENCHMARK_HELD_OUT = {"bench-clean": ("test-clean", 60), "bench-noisy": ("test-noisy", 60)}
 ROW_NAMES = dict(zip(PHOTO_TARGET_ROWS, ("first row", "middle row", "last row"), strict=True))
 SUBSET_METHODS = ("rs", "physics", "full")
 
@@ -122,10 +126,10 @@ def format_subset_table(name: str, table: dict) -> str:
     return "\n".join(lines)
 
 
-def split_motions(split: str, count: int, *, photos: bool = False) -> list[list[str]]:
+def split_motions(split: str, count: int, *, textures: str = "builtin") -> list[list[str]]:
     """Each held-out sample's motion subset, from the split's own config maker and its seeds (a noisy
     split draws its noise before the scene, so a clean config of the same seed has another scene)."""
-    lo, _, make, _ = split_configs(split, "photos" if photos else "builtin")
+    lo, _, make, _ = split_configs(split, textures)
     return [[motion_of(make(lo + i))] for i in range(count)]
 
 
@@ -174,6 +178,7 @@ def evaluate_sets(unroller: Unroller, data: Path, *, sizes: dict[str, int] | Non
     sizes = sizes or {}
     plans = [(name, name, HELD_OUT[name], "builtin") for name in HELD_OUT]
     plans += [(name, split, n, "photos") for name, (split, n) in PHOTO_HELD_OUT.items()]
+    plans += [(name, split, n, "benchmark") for name, (split, n) in BENCHMARK_HELD_OUT.items()]
     sets, subsets = {}, {}
     for name, split, n, textures in plans:
         n = sizes.get(name, n)
@@ -184,10 +189,10 @@ def evaluate_sets(unroller: Unroller, data: Path, *, sizes: dict[str, int] | Non
         except DataError as error:
             log(f"{name}: skipped ({error})")
             continue
-        records = score_frames(unroller, samples, split_motions(split, len(samples), photos=textures == "photos"),
+        records = score_frames(unroller, samples, split_motions(split, len(samples), textures=textures),
                                progress=progress and (lambda done, total, name=name: progress(done, total, name)))
         sets[name] = _mean_table(records)
-        subsets[name] = subset_table(records, rows=PHOTO_TARGET_ROWS if textures == "photos" else None)
+        subsets[name] = subset_table(records, rows=None if textures == "builtin" else PHOTO_TARGET_ROWS)
     return {"sets": sets, "subsets": subsets}
 
 
@@ -209,6 +214,43 @@ def _data_summary(data: dict | None) -> str:
     images = sum(c["images"] for c in data["photographs"])
     return (f"scenes from {images} training photographs (below) with the fitted sensor noise and 0.4 to 1.2 event "
             f"px per RS px; {data.get('also', '')}").rstrip("; ")
+
+
+def _campaign_lines(training: dict) -> list[str]:
+    """The training campaign: every run (first or resumed) of this checkpoint with its steps and time."""
+    runs = training.get("runs") or []
+    if not runs:
+        return []
+    init = training.get("init") or {}
+    lines = ["## Training campaign", "",
+             f"Started from {init.get('from', 'scratch')}"
+             + (f" ({init['steps']} steps, {init['seconds'] / 3600:.2f} h before this campaign)" if init else "")
+             + ". Each run below is one invocation of `inference.train` (a resume picks up the checkpoint).", "",
+             "| run | started (UTC) | steps | hours | threads, device |", "|---|---|---|---|---|"]
+    for k, run in enumerate(runs, 1):
+        lines.append(f"| {k} | {run['started']} | {run['from_step']} to {run['to_step']} "
+                     f"(+{run['to_step'] - run['from_step']}) | {run['seconds'] / 3600:.2f} | "
+                     f"{run.get('threads')}, {run.get('device')} |")
+    steps = sum(r["to_step"] - r["from_step"] for r in runs)
+    hours = sum(r["seconds"] for r in runs) / 3600
+    lines += ["", f"This campaign: {steps} steps in {hours:.2f} h; with the runs before it "
+              f"{steps + init.get('steps', 0)} steps in {hours + init.get('seconds', 0) / 3600:.2f} h.", ""]
+    return lines
+
+
+def _rsgen_lines(rsgen: dict | None) -> list[str]:
+    """The independent check (`benchmarks/rsgen_check.py`): rsgen's renderer on held-out photographs."""
+    if not rsgen:
+        return []
+    lines = ["## Independent check: rsgen on held-out photographs", "", rsgen.get("about", ""), ""]
+    for name, rows in rsgen.get("sets", {}).items():
+        lines += [f"| rsgen {name} | GS frames | RS input | Eq. 4 (true C) | this model | model - Eq. 4 |",
+                  "|---|---|---|---|---|---|"]
+        for row, g in rows.items():
+            lines.append(f"| {row} | {g['n_frames']} | {g['rs']:.2f} | {g['physics']:.2f} | {g['model']:.2f} | "
+                         f"{g['model'] - g['physics']:+.2f} |")
+        lines.append("")
+    return lines
 
 
 def write_card(model: Path, evaluation: dict) -> Path:
@@ -256,6 +298,8 @@ def write_card(model: Path, evaluation: dict) -> Path:
         noise = ", ".join(f"{k} {v:g}" for k, v in data["sensor_noise"].items())
         md += ["## Sensor noise", "", f"Fitted to real Prophesee recordings (`python -m drivers.sim.noise_fit`, "
                f"`docs/sensor-noise.md`): {noise}; training draws around it.", ""]
+    md += _campaign_lines(training)
+    md += _rsgen_lines(card.get("rsgen"))
     if card.get("formats", {}).get("note"):
         md += ["## Formats", "", card["formats"]["note"], ""]
     for name, table in (evaluation.get("subsets") or {}).items():

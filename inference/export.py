@@ -96,7 +96,8 @@ def _network(source: Path, net, weights) -> EvUnroll:
     """
     try:
         model = EvUnroll(EvUnrollConfig(channels=net["channels"], width=net["width"], depth=net["depth"],
-                                        bins=net["bins"], deblur=bool(net["deblur"])))
+                                        bins=net["bins"], deblur=bool(net["deblur"]),
+                                        floor=bool(net.get("floor", 0))))  # models before issue 28 have none
         model.load_state_dict(weights)
     except (KeyError, TypeError, ValueError, RuntimeError) as error:  # missing keys, wrong types, shapes
         raise ModelError(f"{source}: does not hold an EvUnroll network's config and weights ({_why(error)})") from None
@@ -171,7 +172,7 @@ def export_checkpoint(checkpoint: Path, out: Path = BUNDLED_MODEL, *, pt2: bool 
         "architecture": {**net, "parameters": sum(p.numel() for p in model.parameters())},
         "training": {"config": saved["config"], "steps": len(history), "final_loss": final_loss,
                      "samples": saved["state"].get("samples"), "wall_s": saved["state"].get("seconds"),
-                     "init": saved["state"].get("init")},
+                     "init": saved["state"].get("init"), "runs": saved["state"].get("runs", [])},
         "evaluation": None,
         "trust": "TorchScript runs code when loaded: use the bundled file or files you made yourself.",
         "formats": {"torchscript": out.name, "torch_export": out.with_suffix(".pt2").name if pt2 else None,

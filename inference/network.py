@@ -18,6 +18,12 @@ t_s, with C learned): the synthesis image, which restores what the flow cannot (
 The LSTM's state after every prefix of bins (forward) and every suffix (backward) does not depend
 on t_s, so `prepare` computes them once per frame and `at_time` only picks the split at t_s.
 Refine: an attention U-Net gives a mask m and a residual r: I = m * I_flow + (1 - m) * I_syn + r.
+With `floor` (issue 28), Eq. 4's own image I_phys (the synthesis branch without its learned residual) is a
+third candidate: softmax weights (w_flow, w_syn, w_phys) per pixel and I = sum(w * I) + r. A new network starts
+with w_phys near 1 and r = 0, i.e. as Eq. 4, and learns where the branches are worth more than physics; where
+they are unsure (occlusions, the far end of the readout) it can fall back to it instead of averaging errors.
+The U-Nets' receptive field is about 2 * 12 * 2**depth px (about 100 px at depth 3), which covers the 40 px
+skews of the public benchmarks.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from torch import nn
 
 from inference.layers import ChannelAttention, ConvLSTMCell, UNet, backward_warp
 
-__all__ = ["MODEL_FORMAT", "MODEL_SIZES", "EvUnroll", "EvUnrollConfig"]
+__all__ = ["MODEL_FORMAT", "MODEL_SIZES", "EvUnroll", "EvUnrollConfig", "with_floor"]
 
 _LOG_EPS = 1.0 / 255.0
 # The calling convention of prepare / at_time; `Unroller` refuses exports of another version.
@@ -46,6 +52,7 @@ class EvUnrollConfig:
     depth: int = 3
     bins: int = 16
     deblur: bool = True
+    floor: bool = True  # Eq. 4 as a third refine candidate; False: the paper's two-way mask (older models)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -77,10 +84,19 @@ class EvUnroll(nn.Module):
         self.attention = ChannelAttention(2 * w, c + 2)
         self.fusion = UNet(2 * w + c + 3, c, w, d)
         self.contrast = nn.Parameter(torch.tensor(0.25))  # Eq. 4's C, learned
-        self.refine = UNet(3 * c + 3, c + 1, w, d)
+        self.use_floor = config.floor
+        candidates = 3 if config.floor else 2  # refine's inputs: the candidates, the RS image, tmap (2), integral
+        self.refine = UNet(candidates * c + c + 3, c + (3 if config.floor else 1), w, d)
+        if config.floor:  # start as Eq. 4: the physics logit ahead, no residual
+            with torch.no_grad():
+                self.refine.tail.weight.mul_(0.1)
+                self.refine.tail.bias.zero_()
+                self.refine.tail.bias[2] = 3.0
+                self.refine.tail.weight[3:].zero_()
         self.log_eps = _LOG_EPS
         self.format_version = MODEL_FORMAT
-        self.config_dict = {"channels": c, "width": w, "depth": d, "bins": n, "deblur": int(config.deblur)}
+        self.config_dict = {"channels": c, "width": w, "depth": d, "bins": n, "deblur": int(config.deblur),
+                            "floor": int(config.floor)}
 
     # --- per frame (independent of the target time) ----------------------------------------------
     @torch.jit.export
@@ -123,9 +139,21 @@ class EvUnroll(nn.Module):
         return self.combine(i_flow, i_syn, rs, tmap, integral), i_flow, i_syn
 
     @torch.jit.export
+    def physics(self, rs: torch.Tensor, integral: torch.Tensor) -> torch.Tensor:
+        """Eq. 4 with the learned C: exp(log I_RS + C * integral), in [0, 1]."""
+        eps = self.log_eps
+        return torch.clamp(torch.exp(torch.log(rs + eps) + self.contrast * integral) - eps, 0.0, 1.0)
+
+    @torch.jit.export
     def combine(self, i_flow: torch.Tensor, i_syn: torch.Tensor, rs: torch.Tensor, tmap: torch.Tensor,
                 integral: torch.Tensor) -> torch.Tensor:
-        """The refine module: I = m * I_flow + (1 - m) * I_syn + r, in [0, 1]."""
+        """The refine module: I = w_flow * I_flow + w_syn * I_syn (+ w_phys * I_phys) + r, in [0, 1]."""
+        if self.use_floor:
+            i_phys = self.physics(rs, integral)
+            out = self.refine(torch.cat([i_flow, i_syn, i_phys, rs, tmap, integral], dim=1))
+            weights = torch.softmax(out[:, :3], dim=1)
+            mixed = weights[:, :1] * i_flow + weights[:, 1:2] * i_syn + weights[:, 2:3] * i_phys
+            return torch.clamp(mixed + out[:, 3:], 0.0, 1.0)
         out = self.refine(torch.cat([i_flow, i_syn, rs, tmap, integral], dim=1))
         mask = torch.sigmoid(out[:, :1])
         return torch.clamp(mask * i_flow + (1.0 - mask) * i_syn + out[:, 1:], 0.0, 1.0)
@@ -169,6 +197,7 @@ class EvUnroll(nn.Module):
         log_gs = torch.log(rs + eps) + self.contrast * integral + log_residual
         return torch.clamp(torch.exp(log_gs) - eps, 0.0, 1.0)
 
+
     def forward(self, rs: torch.Tensor, stack: torch.Tensor, row_stack: torch.Tensor, split: torch.Tensor,
                 tmap: torch.Tensor, integral: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """One target time per batch item: (B, C, H, W) in [0, 1]; H and W padded to 2**depth inside."""
@@ -186,3 +215,22 @@ class EvUnroll(nn.Module):
         base, memory = self.prepare(rs, stack, row_stack)
         out, _, _ = self.at_time(base, memory, split, tmap, integral, target)
         return out[:, :, :h, :w]
+
+
+def with_floor(weights: dict, config: EvUnrollConfig) -> dict:
+    """A two-way-mask network's weights as a `floor` network's, behaving as before until trained.
+
+    The refine U-Net's first convolution gets zero weights for the new Eq. 4 input; its last gives the old
+    mask logit to the flow candidate, 0 to the synthesis one (softmax of (m, 0) is (sigmoid(m), 1 - sigmoid(m)))
+    and a physics logit of bias -2 and zero weights, which training then raises where physics is better.
+    """
+    c = config.channels
+    out = dict(weights)
+    head = weights["refine.head.0.weight"]  # (F, 3c + 3, 3, 3): [flow, syn, rs, tmap(2), integral]
+    zeros = torch.zeros_like(head[:, :c])
+    out["refine.head.0.weight"] = torch.cat([head[:, :2 * c], zeros, head[:, 2 * c:]], dim=1)
+    tail_w, tail_b = weights["refine.tail.weight"], weights["refine.tail.bias"]  # (1 + c): [mask, residual]
+    blank_w, blank_b = torch.zeros_like(tail_w[:1]), torch.zeros_like(tail_b[:1])
+    out["refine.tail.weight"] = torch.cat([tail_w[:1], blank_w, blank_w, tail_w[1:]], dim=0)
+    out["refine.tail.bias"] = torch.cat([tail_b[:1], blank_b, blank_b - 2.0, tail_b[1:]], dim=0)
+    return out

@@ -23,7 +23,7 @@ from drivers.errors import RigError
 from inference.dataset import Sample, crop_sample
 from inference.errors import ModelError
 from inference.features import as_tensor, network_inputs
-from inference.network import EvUnroll, EvUnrollConfig
+from inference.network import EvUnroll, EvUnrollConfig, with_floor
 from inference.progress import Tracker, set_quiet
 from inference.representations import RSTiming
 
@@ -43,6 +43,7 @@ class TrainConfig:
     seed: int = 0
     width: int = 8
     depth: int = 3
+    floor: bool = True  # Eq. 4 as a refine candidate (EvUnrollConfig.floor)
     checkpoint_every: int = 200
     device: str = "cpu"  # "cuda" on a GPU machine; batches are built on the CPU and moved
 
@@ -138,7 +139,8 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint.pt"
     torch.manual_seed(config.seed)
-    model = EvUnroll(EvUnrollConfig(width=config.width, depth=config.depth)).to(config.device)
+    network = EvUnrollConfig(width=config.width, depth=config.depth, floor=config.floor)
+    model = EvUnroll(network).to(config.device)
     state = {"stage": 0, "step": 0, "history": []}
     saved = (torch.load(checkpoint, weights_only=True, map_location=config.device)  # no pickle code
              if checkpoint.exists() else None)
@@ -147,6 +149,8 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
         state = saved["state"]
     elif init is not None:
         weights, state["init"] = _starting_weights(init)
+        if network.floor and weights["refine.tail.weight"].shape[0] == network.channels + 1:
+            weights = with_floor(weights, network)  # a model from before the floor: same behaviour to start
         try:
             model.load_state_dict(weights)
         except RuntimeError:  # torch lists every mismatched tensor over many lines
@@ -160,6 +164,11 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
     def done_steps() -> int:
         return sum(config.steps_per_stage[:state["stage"]]) + state["step"]
 
+    # The campaign's log: one entry per invocation (a first run or a resume), so a card can count each run's steps.
+    run = {"started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "from_step": done_steps(),
+           "to_step": done_steps(), "seconds": 0.0, "threads": torch.get_num_threads(), "device": config.device}
+    state.setdefault("runs", []).append(run)
+    run_started = time.perf_counter()
     if progress:
         progress(done_steps(), total_steps)
     while state["stage"] < len(STAGES):
@@ -170,8 +179,12 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
         params = [p for p in model.parameters() if p.requires_grad]
         base_lr = config.lr if stage != "joint" else config.lr / 3
         optimiser = torch.optim.Adam(params, lr=base_lr)
-        if saved is not None and saved["state"]["stage"] == state["stage"] and "optimiser" in saved:
-            optimiser.load_state_dict(saved["optimiser"])
+        if saved is not None and saved.get("optimiser_stage", saved["state"]["stage"]) == state["stage"] \
+                and "optimiser" in saved:
+            try:
+                optimiser.load_state_dict(saved["optimiser"])
+            except ValueError:  # an older checkpoint saved at a stage's end holds the previous stage's optimiser
+                pass
         saved = None
         steps = config.steps_per_stage[state["stage"]]
         while state["step"] < steps:
@@ -185,6 +198,7 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
             optimiser.step()
             state["step"] += 1
             state["seconds"] = time.perf_counter() - started
+            run["to_step"], run["seconds"] = done_steps(), round(time.perf_counter() - run_started, 1)
             state["history"].append([stage, state["step"], float(loss.detach())])
             if progress:
                 progress(done_steps(), total_steps)
@@ -193,7 +207,7 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
                 log(f"{stage} step {state['step']}/{steps} loss {float(loss.detach()):.4f}")
         state["stage"] += 1
         state["step"] = 0
-        _save(checkpoint, model, optimiser, state, config)
+        _save(checkpoint, model, optimiser, state, config, optimiser_stage=state["stage"] - 1)
     _plot(state["history"], out / "loss.png")
     return checkpoint
 
@@ -236,9 +250,12 @@ def _card_training(card_path: Path) -> dict:
     return training
 
 
-def _save(path: Path, model, optimiser, state: dict, config: TrainConfig) -> None:
+def _save(path: Path, model, optimiser, state: dict, config: TrainConfig, *,
+          optimiser_stage: int | None = None) -> None:
+    """`optimiser_stage`: the stage the optimiser belongs to (at a stage's end, the one just finished)."""
     tmp = path.with_suffix(".tmp")
     torch.save({"model": model.state_dict(), "optimiser": optimiser.state_dict(), "state": state,
+                "optimiser_stage": state["stage"] if optimiser_stage is None else optimiser_stage,
                 "config": config.__dict__, "network": model.config_dict}, tmp)
     tmp.replace(path)
 
@@ -273,12 +290,14 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--init", type=Path, help="start from this checkpoint's weights (fine-tune)")
     parser.add_argument("--depth", type=int, default=TrainConfig.depth)
+    parser.add_argument("--no-floor", action="store_true",
+                        help="the paper's two-way refine mask, without Eq. 4 as a third candidate")
     parser.add_argument("--crop", type=int, default=TrainConfig.crop)
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar (also RIG_QUIET=1)")
     args = parser.parse_args()
     config = TrainConfig(width=args.width, batch=args.batch, seed=args.seed, lr=args.lr, depth=args.depth,
-                         crop=args.crop, device=args.device,
+                         crop=args.crop, device=args.device, floor=not args.no_floor,
                          **({"steps_per_stage": tuple(args.steps)} if args.steps else {}))
     set_quiet(args.quiet)
     try:

@@ -88,3 +88,20 @@ def test_write_split_refuses_bad_counts_before_writing(tmp_path):
     with pytest.raises(DataError, match="split test-clean has only 1000 seeds: samples 999 to 1000"):
         write_split(tmp_path / "out", "test-clean", 2, first=999)
     assert not (tmp_path / "out").exists()
+
+
+def test_benchmark_motion_draws_skews_in_pixels_over_the_readout():
+    """Issue 28's regime: skew (speed x readout) within BENCHMARK_SKEW_PX, exposures 0 to 2 ms, mixed sensors."""
+    from inference.dataset import BENCHMARK_SKEW_PX, benchmark_config
+
+    skews, exposures, noisy = [], [], []
+    for seed in range(60):
+        config = benchmark_config(seed, textures=TRAIN_TEXTURES, noisy=None)
+        readout_s = (config.rs.height - 1) * config.rs.line_time_ns / 1e9
+        skews.append(config.scene.speed * readout_s)
+        exposures.append(config.rs.exposure_ns / 1e6)
+        noisy.append(config.events.background_hz > benchmark_config(seed, textures=TRAIN_TEXTURES).events.background_hz)
+    assert BENCHMARK_SKEW_PX[0] <= min(skews) and max(skews) <= BENCHMARK_SKEW_PX[1]
+    assert max(skews) > 25 and min(skews) < 6  # the range is used, not one end of it
+    assert 0 < min(exposures) < 0.1 and 1.0 < max(exposures) <= 2.0
+    assert 5 < sum(noisy) < 40  # about a third of the training rigs have the noisy sensor

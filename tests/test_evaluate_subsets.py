@@ -7,7 +7,14 @@ import pytest
 from inference import Unroller
 from inference.dataset import PHOTO_TARGET_ROWS
 from inference.errors import DataError
-from inference.evaluate import PHOTO_HELD_OUT, evaluate_sets, format_subset_table, split_motions, subset_table
+from inference.evaluate import (
+    BENCHMARK_HELD_OUT,
+    PHOTO_HELD_OUT,
+    evaluate_sets,
+    format_subset_table,
+    split_motions,
+    subset_table,
+)
 from inference.photos import photo_split
 
 
@@ -37,12 +44,15 @@ def test_photograph_sets_are_scored_per_subset(tmp_path):
         pytest.skip("no photographs installed: Debian's mate-backgrounds and plasma-workspace-wallpapers "
                     "(as root: make system-packages)")
     logs = []
-    sizes = {"test-clean": 0, "test-noisy": 0, "photos-clean": 1, "photos-noisy": 1}
+    sizes = {"test-clean": 0, "test-noisy": 0, "photos-clean": 1, "photos-noisy": 1, "bench-clean": 1,
+             "bench-noisy": 1}
     scored = evaluate_sets(Unroller.load(), tmp_path, sizes=sizes, log=logs.append)
-    assert set(scored["sets"]) == set(PHOTO_HELD_OUT) and not logs
-    for name, (split, _) in PHOTO_HELD_OUT.items():
+    assert set(scored["sets"]) == {*PHOTO_HELD_OUT, *BENCHMARK_HELD_OUT} and not logs
+    plans = [(name, split, "photos") for name, (split, _) in PHOTO_HELD_OUT.items()]
+    plans += [(name, split, "benchmark") for name, (split, _) in BENCHMARK_HELD_OUT.items()]
+    for name, split, textures in plans:
         table = scored["subsets"][name]
-        motion = split_motions(split, 1, photos=True)[0][0]
+        motion = split_motions(split, 1, textures=textures)[0][0]
         assert set(table) == {"all", motion, "first row", "middle row", "last row"}
         assert table["all"]["frames"] == 3 == scored["sets"][name]["frames"]
         assert {"rs", "physics", "full", "gain"} <= set(table["all"])

@@ -75,3 +75,43 @@ def test_backward_warp_moves_content_by_the_flow():
     flow[:, 0] = 1.0  # each output pixel samples one pixel to its right
     out = backward_warp(image, flow)
     assert out[0, 0, 2, 2] == 1.0 and out[0, 0, 2, 3] == 0.0
+
+
+def test_a_new_network_starts_as_eq4():
+    """The floor (issue 28): before training, the output is Eq. 4's image, not the untrained branches'."""
+    torch.manual_seed(4)
+    model = EvUnroll(CONFIG).eval()
+    rs, stack, row_stack, split, tmap, integral, target = _inputs(2, 16, 24)
+    with torch.no_grad():
+        base, memory = model.prepare(rs, stack, row_stack)
+        out, i_flow, _ = model.at_time(base, memory, split, tmap, integral, target)
+        physics = model.physics(base, integral)
+    assert (out - physics).abs().mean() < 0.1 * (i_flow - physics).abs().mean()
+
+
+def test_a_two_way_model_converts_to_the_floor_unchanged():
+    """with_floor keeps an older model's output when its physics weight is switched off (bias -> -inf)."""
+    from inference.network import with_floor
+
+    torch.manual_seed(5)
+    two_way = EvUnroll(EvUnrollConfig(channels=1, width=4, depth=2, floor=False)).eval()
+    weights = with_floor(two_way.state_dict(), CONFIG)
+    floor = EvUnroll(CONFIG).eval()
+    floor.load_state_dict(weights)
+    args = _inputs(1, 16, 16)
+    with torch.no_grad():
+        close = (floor(*args) - two_way(*args)).abs()
+        assert close.max() < 0.2 and close.mean() < 0.02  # the physics logit's -2 start: a small share
+        floor.refine.tail.bias[2] = -1e4
+        torch.testing.assert_close(floor(*args), two_way(*args))
+    assert floor.config_dict["floor"] == 1 and two_way.config_dict["floor"] == 0
+
+
+def test_the_export_rebuilds_either_refine(tmp_path):
+    from inference.export import network_from_torchscript
+
+    for floor in (True, False):
+        model = EvUnroll(EvUnrollConfig(channels=1, width=4, depth=2, floor=floor)).eval()
+        path = tmp_path / f"floor-{floor}.pt"
+        torch.jit.script(model).save(str(path))
+        assert network_from_torchscript(path).use_floor is floor

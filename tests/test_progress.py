@@ -142,6 +142,7 @@ def test_train_and_evaluate_commands_show_bars(tmp_path, tiny_model_path, capsys
     assert capsys.readouterr().err == ""
 
     monkeypatch.setattr(evaluate, "PHOTO_HELD_OUT", {})  # the built-in held-out sets only, one sample each
+    monkeypatch.setattr(evaluate, "BENCHMARK_HELD_OUT", {})
     argv = ["evaluate", "--model", str(tiny_model_path), "--data", str(tmp_path / "held"), "--samples", "1"]
     monkeypatch.setattr(sys, "argv", argv)
     evaluate.main()

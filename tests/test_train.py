@@ -121,3 +121,38 @@ def test_fine_tuning_starts_from_a_checkpoint_or_an_export_and_counts_what_they_
     exported.with_suffix(".card.json").write_text("{not json")
     with pytest.raises(ModelError, match="not a readable model card"):
         train(data, tmp_path / "from-bad-card", config, init=exported, log=lambda s: None)
+
+
+def test_a_stopped_campaign_logs_each_run_and_counts_every_step(tmp_path):
+    """Stop mid-stage (as a killed process would), resume: two runs, whose steps add up to the whole."""
+    import pytest
+
+    data, run = tmp_path / "data", tmp_path / "run"
+    write_split(data, "train", 1)
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_7(done, total):
+        if done == 7:
+            raise Stop
+
+    with pytest.raises(Stop):
+        train(data, run, TINY, log=lambda s: None, progress=stop_after_7)
+    saved = torch.load(train(data, run, TINY, log=lambda s: None), weights_only=True)
+    runs = saved["state"]["runs"]
+    assert [r["from_step"] for r in runs] == [0, 6]  # the last checkpoint before the stop: step 6
+    assert runs[-1]["to_step"] == sum(TINY.steps_per_stage)
+    assert all(r["seconds"] >= 0 and r["threads"] >= 1 for r in runs)
+
+
+def test_a_two_way_model_fine_tunes_into_the_floor_network(tmp_path):
+    from inference.export import export_checkpoint
+
+    data = tmp_path / "data"
+    write_split(data, "train", 1)
+    two_way = TrainConfig(steps_per_stage=(1, 0, 0, 0), batch=1, crop=32, width=4, depth=2, floor=False)
+    old = export_checkpoint(train(data, tmp_path / "old", two_way, log=lambda s: None), tmp_path / "old.pt")
+    floor = TrainConfig(steps_per_stage=(0, 0, 1, 0), batch=1, crop=32, width=4, depth=2)
+    saved = torch.load(train(data, tmp_path / "new", floor, init=old, log=lambda s: None), weights_only=True)
+    assert saved["network"]["floor"] == 1 and saved["model"]["refine.tail.weight"].shape[0] == 1 + 3
