@@ -218,22 +218,25 @@ def _data_summary(data: dict | None) -> str:
 
 def _campaign_lines(training: dict) -> list[str]:
     """The training campaign: every run (first or resumed) of this checkpoint with its steps and time."""
-    runs = training.get("runs") or []
+    init = training.get("init") or {}
+    earlier = init.get("runs") or []
+    runs = [*earlier, *(training.get("runs") or [])]
     if not runs:
         return []
-    init = training.get("init") or {}
     lines = ["## Training campaign", "",
              f"Started from {init.get('from', 'scratch')}"
              + (f" ({init['steps']} steps, {init['seconds'] / 3600:.2f} h before this campaign)" if init else "")
-             + ". Each run below is one invocation of `inference.train` (a resume picks up the checkpoint).", "",
+             + ". Each run below is one invocation of `inference.train` (a resume picks up the checkpoint; runs "
+             f"1 to {len(earlier)} made the model this one started from).", "",
              "| run | started (UTC) | steps | hours | threads, device |", "|---|---|---|---|---|"]
     for k, run in enumerate(runs, 1):
         lines.append(f"| {k} | {run['started']} | {run['from_step']} to {run['to_step']} "
                      f"(+{run['to_step'] - run['from_step']}) | {run['seconds'] / 3600:.2f} | "
                      f"{run.get('threads')}, {run.get('device')} |")
-    steps = sum(r["to_step"] - r["from_step"] for r in runs)
-    hours = sum(r["seconds"] for r in runs) / 3600
-    lines += ["", f"This campaign: {steps} steps in {hours:.2f} h; with the runs before it "
+    mine = training.get("runs") or []
+    steps = sum(r["to_step"] - r["from_step"] for r in mine)
+    hours = sum(r["seconds"] for r in mine) / 3600
+    lines += ["", f"This checkpoint's runs: {steps} steps in {hours:.2f} h; with all before it (logged or not) "
               f"{steps + init.get('steps', 0)} steps in {hours + init.get('seconds', 0) / 3600:.2f} h.", ""]
     return lines
 

@@ -230,9 +230,11 @@ def _starting_weights(init: Path) -> tuple[dict, dict]:
         training = _card_training(init.with_suffix(".card.json"))
         steps, seconds = training.get("steps", 0), training.get("wall_s") or 0.0
         before = training.get("init") or {}
-        start, earlier = {"model": weights}, {"samples": training.get("samples")}
+        start, earlier = {"model": weights}, {"samples": training.get("samples"), "runs": training.get("runs")}
+    # Every earlier run of the campaign (oldest first), so the next card still lists them.
+    runs = [*(before.get("runs") or []), *(earlier.get("runs") or [])]
     info = {"from": str(init), "steps": steps + before.get("steps", 0), "samples": earlier.get("samples"),
-            "seconds": seconds + before.get("seconds", 0.0)}
+            "seconds": seconds + before.get("seconds", 0.0), "runs": runs}
     return start["model"], info
 
 

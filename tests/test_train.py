@@ -156,3 +156,15 @@ def test_a_two_way_model_fine_tunes_into_the_floor_network(tmp_path):
     floor = TrainConfig(steps_per_stage=(0, 0, 1, 0), batch=1, crop=32, width=4, depth=2)
     saved = torch.load(train(data, tmp_path / "new", floor, init=old, log=lambda s: None), weights_only=True)
     assert saved["network"]["floor"] == 1 and saved["model"]["refine.tail.weight"].shape[0] == 1 + 3
+
+
+def test_a_fine_tune_keeps_the_earlier_runs_of_the_campaign(tmp_path):
+    from inference.export import export_checkpoint
+
+    data = tmp_path / "data"
+    write_split(data, "train", 1)
+    config = TrainConfig(steps_per_stage=(2, 0, 0, 0), batch=1, crop=32, width=4, depth=2)
+    first = export_checkpoint(train(data, tmp_path / "first", config, log=lambda s: None), tmp_path / "first.pt")
+    second = torch.load(train(data, tmp_path / "second", config, init=first, log=lambda s: None), weights_only=True)
+    assert [r["to_step"] for r in second["state"]["init"]["runs"]] == [2]  # the first model's run
+    assert [r["to_step"] for r in second["state"]["runs"]] == [2]  # and its own
