@@ -101,15 +101,14 @@ def main() -> None:
         _, contrast = SETS[name]
         per_model = {}
         for model in args.models:
-            tag = model.stem if model.parent.name != model.stem else model.parent.name
-            report = evaluate(samples, model, contrast, args.work / f"{name}-{model.parent.name}-{model.stem}.json")
+            tag = str(model)
+            report = evaluate(samples, model, contrast, args.work / f"{name}-{str(model).replace('/', '_')}.json")
             per_model[str(model)] = report["summary"]
             timing = report.get("timing") or {}
             print(f"[{name}] {tag}: median {timing.get('median_ms_per_frame', float('nan')):.0f} ms per GS frame")
         results[name] = per_model
         first = next(iter(per_model.values()))
-        head = "| " + name + " | frames | RS | Eq. 4 | " + " | ".join(f"{Path(m).parent.name}/{Path(m).stem} (- Eq. 4)"
-                                                                     for m in per_model) + " |"
+        head = "| " + name + " | frames | RS | Eq. 4 | " + " | ".join(f"{m} (- Eq. 4)" for m in per_model) + " |"
         print("\n" + head + "\n" + "|---" * (head.count("|") - 1) + "|")
         for row in ROWS:
             if row not in first:
