@@ -87,7 +87,7 @@ def main() -> None:
                 continue
             r = json.loads(child.stdout.strip().splitlines()[-1])
             first = first or r
-            print(f"{r['case']:16s} | {Path(r['model']).name} {r['s_per_gs_frame']:.3f} s per GS frame "
+            print(f"{r['case']:16s} | {r['model']} {r['s_per_gs_frame']:.3f} s per GS frame "
                   f"({r['gs_fps']:6.2f}/s, {r['s_per_gs_frame'] / first['s_per_gs_frame']:.2f}x the first model) | "
                   f"Eq. 4 physics {r['physics_gs_fps']:6.2f} GS frames/s | EvUnroll/physics "
                   f"{r['gs_fps'] / r['physics_gs_fps']:.2f}x | peak RAM {r['peak_rss_mb']:.0f} MB | "

@@ -226,8 +226,8 @@ def _campaign_lines(training: dict) -> list[str]:
     lines = ["## Training campaign", "",
              f"Started from {init.get('from', 'scratch')}"
              + (f" ({init['steps']} steps, {init['seconds'] / 3600:.2f} h before this campaign)" if init else "")
-             + ". Each run below is one invocation of `inference.train` (a resume picks up the checkpoint; runs "
-             f"1 to {len(earlier)} made the model this one started from).", "",
+             + ". Each run below is one invocation of `inference.train` (a resume picks up the checkpoint"
+             + (f"; runs 1 to {len(earlier)} made the model this one started from" if earlier else "") + ").", "",
              "| run | started (UTC) | steps | hours | threads, device |", "|---|---|---|---|---|"]
     for k, run in enumerate(runs, 1):
         lines.append(f"| {k} | {run['started']} | {run['from_step']} to {run['to_step']} "

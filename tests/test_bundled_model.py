@@ -21,7 +21,7 @@ def test_the_bundled_model_is_a_named_size_within_the_cpu_budget():
     net = card["architecture"]
     sizes = {name: (c.width, c.depth) for name, c in MODEL_SIZES.items()}
     assert (net["width"], net["depth"]) in sizes.values()
-    assert card["evaluation"]["ms_per_gs_frame_cpu"] <= 1000.0  # the issue's bundling rule (2 cores, 640x360)
+    assert card["evaluation"]["ms_per_gs_frame_cpu"] <= 600.0  # issue 28's bundling rule (2 cores, 640x360, 8 targets)
     parameters = {name: sum(p.numel() for p in EvUnroll(c).parameters()) for name, c in MODEL_SIZES.items()}
     assert parameters["small"] < 1e6 < 2e6 < parameters["large"] < 6e6  # a CPU size and one of a few million
 
