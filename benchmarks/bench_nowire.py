@@ -1,6 +1,6 @@
 """Calibration without the trigger wire on rigs drawn at random from the documented ranges (issue 30).
 
-    python benchmarks/bench_nowire.py [--rigs 30] [--seed 1000] [--rs-sizes small|lucid] [--jobs 2]
+    python benchmarks/bench_nowire.py [--rigs 30] [--seed 1000] [--rs-sizes small|lucid] [--jobs 2] [--only K ...]
 
 Each rig is drawn from a seeded generator: event-clock drift -60 to +60 ppm, line time 8 to 60 us, an event
 sensor from 320x240 to 1280x720 (4:3 or 16:9), an RS size up to the LUCID's 2880x1860 and its binned modes
@@ -22,7 +22,8 @@ it beside its figures (and what the verdict expected, from the session alone); t
 all rigs, over the rigs without a named limit, and per figure over the rigs whose limits do not name its part
 ("not excused": a homography limit does not excuse a clock that misses); the summary line (over the rigs without
 a named limit) adds `named=K failed=F`. A rig that fails prints its parameters, so it can be
-simulated again with `rig simulate --config`.
+simulated again with `rig simulate --config`; `--only K` reruns rig K of a draw alone (the draw is the same
+whatever runs: `--seed 2001 --only 20` is that sweep's rig 20).
 """
 
 from __future__ import annotations
@@ -182,15 +183,22 @@ def main() -> None:
                         help="small: up to 1440x930 (default); lucid: up to 2880x1860 (slow)")
     parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="rigs at once (default 2)")
     parser.add_argument("--json", type=Path, help="also write every rig's figures here")
+    parser.add_argument("--only", type=int, nargs="+", metavar="K",
+                        help="run only these rigs of the draw (by index, as printed): reproduce one rig quickly")
     args = parser.parse_args()
     if args.rigs < 1 or args.jobs < 1:
         parser.error("--rigs and --jobs must be at least 1")
     rng = np.random.default_rng(args.seed)
     rigs = [draw_rig(rng, RS_SIZES[args.rs_sizes]) for _ in range(args.rigs)]
+    indices = list(range(len(rigs)))
+    if args.only:  # the draw is the same whatever is run: rig K of a seed is always the same rig
+        if not all(0 <= k < len(rigs) for k in args.only):
+            parser.error(f"--only takes rig indices 0 to {len(rigs) - 1}")
+        indices = list(args.only)
     os.environ.setdefault("RIG_QUIET", "1")
     results = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        for k, result in enumerate(pool.map(_score_or_say, rigs)):
+        for k, result in zip(indices, pool.map(_score_or_say, [rigs[k] for k in indices]), strict=True):
             results.append(result)
             print(_line(k, result), flush=True)
     if args.json:

@@ -179,13 +179,17 @@ def fit_homography(pairs: list[tuple[np.ndarray, np.ndarray]], *, method: str = 
 
 
 def expected_transfer_px(event_xy: np.ndarray, rs_xy: np.ndarray, homography_event_to_rs: np.ndarray,
-                         rs_size: tuple[int, int], *, floor_px: float = 0.05) -> float:
-    """The RMS transfer error over the whole RS frame that a homography fitted to these corners should have.
+                         rs_size: tuple[int, int], *, floor_px: float = 0.05, quantile: float = 0.95) -> float:
+    """The RMS transfer error over the whole RS frame that a homography fitted to these corners stays under,
+    at `quantile` (a bound the truth rarely exceeds, not the mean: one fit's error is one draw of it).
 
     First-order error propagation: the corners' own scatter about the fit (RS px; at least `floor_px`)
     through the fit's 8 parameters to a grid over the frame. A fit to few corners, or to corners bunched
     in one part of the frame, extrapolates the rest, and this says by how much (inf: fewer corners than
     the fit needs). The corners should be independent (one per board corner and pose, not per blink).
+    The frame's mean squared error is a quadratic form in the parameters' error, a weighted sum of chi-square
+    terms (the eigenvalues below), and the scatter itself is known only to its degrees of freedom: both are
+    drawn (seeded, so the figure is the same for the same corners) and the quantile taken.
     """
     ev, rs = np.asarray(event_xy, np.float64), np.asarray(rs_xy, np.float64)
     dof = 2 * len(ev) - 8
@@ -206,8 +210,19 @@ def expected_transfer_px(event_xy: np.ndarray, rs_xy: np.ndarray, homography_eve
     grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
     grid_ev = cv2.perspectiveTransform(grid[None], np.linalg.inv(homography_event_to_rs))[0]
     jg = _jacobian(h, _apply(te, grid_ev))
-    var = np.einsum("ij,jk,ik->i", jg, cov, jg)  # per grid coordinate (u and v rows)
-    return float(np.sqrt(2 * var.mean()) / tr[0, 0]) if np.isfinite(var).all() else float("inf")
+    if not (np.isfinite(cov).all() and np.isfinite(jg).all()):
+        return float("inf")
+    # Mean squared error over the grid points = d' A d for the parameters' error d ~ N(0, cov).
+    a = 2 * (jg.T @ jg) / len(jg)
+    root = np.linalg.cholesky(cov + 1e-18 * np.eye(len(cov)))
+    weights = np.clip(np.linalg.eigvalsh(root.T @ a @ root), 0.0, None)
+    draws = np.random.default_rng(0)
+    chi = draws.chisquare(1, (_DRAWS, len(weights))) @ weights
+    chi *= dof / draws.chisquare(dof, _DRAWS)  # the scatter's own uncertainty, from 2n - 8 residuals
+    return float(np.sqrt(np.quantile(chi, quantile)) / tr[0, 0])
+
+
+_DRAWS = 4000  # draws for the quantile: its figure to about 2%
 
 
 def _normaliser(xy: np.ndarray) -> np.ndarray:

@@ -14,6 +14,10 @@ pixel's first event of the burst (a pixel's later events trail by its refractory
 homography, only the event pixels that see the RS region where the edge was found count, so a
 monitor that scans out from top to bottom is timed where the RS camera saw it.
 
+A step that no RS row shows as one clean edge (a monitor that scans its blinks over ms, a posed board's
+rows crossing the RS rows at a slant) is timed pixel by pixel instead (`calib.pixel_steps`), once the row
+steps have set the clock to microseconds.
+
 Fit: every RS step is paired with the burst around its predicted event time, and one least-squares
 fit gives t_rs = scale * t_event + offset (and, with an LED in the session, the line time L too);
 steps without a burst (missed) or off the line (spurious) are dropped over a few rounds.
@@ -28,6 +32,7 @@ import numpy as np
 
 from calib.errors import CalibrationError
 from calib.line_time import LineTimeResult, led_edges, readout_order
+from calib.pixel_steps import PixelSteps, pixel_step_times, rs_pixel_steps
 from calib.time_sync import SyncMethod, SyncResult
 
 __all__ = ["RSSteps", "event_step_times", "fit_light_steps", "rs_light_steps", "split_bursts",
@@ -200,6 +205,9 @@ def rs_light_steps(frames: list) -> RSSteps:
         span = hi - lo
         blinking = span > _MIN_LEVEL_SPAN
         enough = blinking.sum(axis=1) >= max(8, w // 50)
+        line_us = frame.line_time_ns / 1e3 if frame.line_time_ns > 0 else 40.0
+        margin = int(np.ceil(frame.exposure_ns / 1e3 / line_us / 2)) + 2
+        positions = rising = np.zeros(0)
         if enough.mean() > 0.05:
             fraction = np.where(blinking, (grays[k] - lo) / np.maximum(span, 1e-6), np.nan)
             profile = np.full(h, np.nan)
@@ -209,22 +217,15 @@ def rs_light_steps(frames: list) -> RSSteps:
             close = np.abs(fraction[enough] - profile[enough, None]) < 0.25  # False where not blinking
             agree = close.sum(axis=1) / blinking[enough].sum(axis=1)
             profile[np.flatnonzero(enough)[agree < 0.8]] = np.nan
-        else:
-            # Levels that never change from frame to frame (an LED locked to the frame rate): the
-            # frame's own rows, over the columns whose rows differ most.
-            spread = np.percentile(grays[k], 95, axis=0) - np.percentile(grays[k], 5, axis=0)
-            if spread.max() < _MIN_LEVEL_SPAN:
+            positions, rising = _crossings(readout_order(profile, frame), margin)
+        if not len(positions):
+            # Levels that barely change from frame to frame (an LED nearly locked to the frame rate: only
+            # its bands' edges move, so the neighbours give no plateau): the frame's own rows.
+            own = _own_rows_profile(grays[k])
+            if own is None:
                 continue
-            lit = spread >= 0.5 * spread.max()
-            blinking = np.broadcast_to(lit, grays[k].shape)
-            rows = grays[k][:, lit].mean(axis=1)
-            low, high = np.percentile(rows, 5), np.percentile(rows, 95)
-            if high - low < _MIN_LEVEL_SPAN / 2:
-                continue
-            profile = (rows - low) / (high - low)
-        line_us = frame.line_time_ns / 1e3 if frame.line_time_ns > 0 else 40.0
-        margin = int(np.ceil(frame.exposure_ns / 1e3 / line_us / 2)) + 2
-        positions, rising = _crossings(readout_order(profile, frame), margin)
+            profile, blinking = own
+            positions, rising = _crossings(readout_order(profile, frame), margin)
         for pos, up in zip(positions, rising, strict=True):
             y = (h - 1) - pos if frame.readout.value == "bottom_to_top" else pos
             rows = slice(max(0, int(y) - margin), min(h, int(y) + margin + 2))
@@ -239,6 +240,27 @@ def rs_light_steps(frames: list) -> RSSteps:
             out["x_lo"].append(cols.min())
             out["x_hi"].append(cols.max())
     return RSSteps(**{k: np.asarray(v, np.int64 if k in ("polarity", "frame") else np.float64) for k, v in out.items()})
+
+
+def _own_rows_profile(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """A frame's own row profile (0..1) over the columns whose rows differ most, and those pixels; None without.
+
+    Rows where those columns disagree (a board's squares alternate along a row; an LED's band does not) are
+    left out, so a still board is no band pattern.
+    """
+    spread = np.percentile(gray, 95, axis=0) - np.percentile(gray, 5, axis=0)
+    if spread.max() < _MIN_LEVEL_SPAN:
+        return None
+    lit = spread >= 0.5 * spread.max()
+    rows = gray[:, lit].mean(axis=1)
+    low, high = np.percentile(rows, 5), np.percentile(rows, 95)
+    if high - low < _MIN_LEVEL_SPAN / 2:
+        return None
+    profile = (rows - low) / (high - low)
+    pixels = (gray[:, lit] - low) / (high - low)
+    agree = (np.abs(pixels - profile[:, None]) < 0.25).mean(axis=1)
+    profile[agree < 0.8] = np.nan
+    return profile, np.broadcast_to(lit, gray.shape)
 
 
 def event_step_times(cd: np.ndarray, steps: RSSteps, predicted_us: np.ndarray, *, window_us: np.ndarray | float,
@@ -378,6 +400,17 @@ def _search_windows(bursts: dict, predicted: np.ndarray, window_us: float) -> tu
     return led, window
 
 
+def _with_pixel_steps(steps: RSSteps, pixels: PixelSteps, base: np.ndarray, rows: np.ndarray) -> RSSteps:
+    """The row steps followed by the pixel steps, as one list for the fit (a pixel step's y: its mean row)."""
+    h = {k: getattr(steps, k) for k in ("base_us", "row", "polarity", "frame", "y", "x_lo", "x_hi")}
+    xs = [xy[:, 0] for xy in pixels.xy]
+    extra = {"base_us": np.where(np.isfinite(base), base, pixels.base_us), "row": np.nan_to_num(rows),
+             "polarity": pixels.polarity, "frame": pixels.frame,
+             "y": np.array([float(np.mean(xy[:, 1])) for xy in pixels.xy]),
+             "x_lo": np.array([float(x.min()) for x in xs]), "x_hi": np.array([float(x.max()) for x in xs])}
+    return RSSteps(**{k: np.r_[h[k], extra[k]].astype(h[k].dtype if len(h[k]) else extra[k].dtype) for k in h})
+
+
 def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, line_time_us: float | None = None,
                           fit_line_time: bool = True, homography_event_to_rs: np.ndarray | None = None,
                           window_us: float = 1500.0, anchors: tuple[np.ndarray, np.ndarray] | None = None,
@@ -405,10 +438,26 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
     if line is None:
         raise CalibrationError("light-step sync needs a line time to start from: the frames report none")
     clock = coarse.clock
-    led, window = _search_windows(split_bursts(cd), clock.event_us(steps.base_us + line * steps.row), window_us)
-    for _ in range(2):  # once around the coarse sync, once around the fit, with a narrower window
-        events = event_step_times(cd, steps, clock.event_us(steps.base_us + line * steps.row), window_us=window,
-                                  homography_event_to_rs=homography_event_to_rs)
+    bursts = split_bursts(cd)
+    row_steps = steps
+    row_led, row_window = _search_windows(bursts, clock.event_us(steps.base_us + line * steps.row), window_us)
+    # Frames whose rows show no clean edge (a scanning monitor's blinks) are timed pixel by pixel, where the
+    # homography says which event pixel sees which RS pixel; searched as widely as a board blink.
+    pixels = (rs_pixel_steps(frames, skip=set(row_steps.frame.tolist())) if homography_event_to_rs is not None
+              else PixelSteps(np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)))
+    pixel_window = np.full(len(pixels), min(20 * window_us, 0.3 * _same_polarity_gap(*bursts["board"])))
+    rs_size = (frames[0].width, frames[0].height)
+    # Around the coarse sync (ms off) a pixel's first event can be another blink's: the pixel steps join once
+    # the row steps have set the clock to microseconds, unless the rows alone are too few to fit.
+    for round_ in range(3):  # around the coarse sync, then twice around the fit, with a narrower window
+        events = event_step_times(cd, row_steps, clock.event_us(row_steps.base_us + line * row_steps.row),
+                                  window_us=row_window, homography_event_to_rs=homography_event_to_rs)
+        steps, led = row_steps, row_led
+        if len(pixels) and (round_ > 0 or np.isfinite(events).sum() < _MIN_PAIRS):
+            pixel_events, base, rows = pixel_step_times(cd, pixels, clock, line, rs_size, homography_event_to_rs,
+                                                        window_us=pixel_window)
+            steps, led = _with_pixel_steps(row_steps, pixels, base, rows), np.r_[row_led, np.zeros(len(pixels), bool)]
+            events = np.r_[events, pixel_events]
         found = np.isfinite(events)
         span = np.ptp(events[found]) if found.any() else 0.0
         # The line time needs edges on many rows (an LED locked to the frame rate puts them on the same
@@ -418,7 +467,7 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
         scale, offset, line, kept = fit_light_steps(steps, events, line, fit_line_time=fitting_line,
                                                     fit_drift=span >= _MIN_DRIFT_SPAN_US, groups=led)
         clock = SyncResult(scale, offset, SyncMethod.LIGHT_STEPS).clock
-        window = np.minimum(window, 500.0)
+        row_window, pixel_window = np.minimum(row_window, 500.0), np.minimum(pixel_window, 500.0)
     residual = (steps.base_us + line * steps.row - clock.rs_us(events))[kept]
     rms = float(np.sqrt(np.mean(residual**2)))
     used = _agreeing_anchors(anchors, clock, rms)

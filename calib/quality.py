@@ -9,9 +9,13 @@ Each finding that calls for another take becomes one line of `redo`, saying wher
 the session was good. The same facts go into the calibration file (`quality`) and onto the quality page.
 
 Some rigs cannot reach the targets whatever the take: an event sensor too coarse for the board's squares, a
-homography target finer than an event pixel, a monitor that scans its blinks over milliseconds, a board phase
-too short to measure the drift. Each is a `Limit`, named from the session's own measurements, with the
-accuracy that rig can expect; a homography the session cannot support at all is refused (`trust_homography`).
+homography target finer than an event pixel, too few board corners; light steps that time the clock or the
+drift more loosely than the targets (a monitor that scans its blinks while few of them pair, a short board
+phase, few board steps). Each is a `Limit`, named only where the session's own expectation misses a target,
+with what in the session makes it so and the accuracy that rig can expect; a homography the session cannot
+support at all is refused (`trust_homography`). The expectations are bounds the truth should rarely exceed:
+the homography's at its 95th percentile, the clock's and drift's at 3 sigma with the steps of one frame or
+blink counted as one.
 """
 
 from __future__ import annotations
@@ -42,7 +46,9 @@ INLIER_PX = 1.5  # fit_homography's RANSAC threshold: corners further off are th
 REFUSE_PX = 1.0  # a homography expected worse than this over the RS frame is not written
 MIN_TRUSTED_CORNERS = 12  # distinct (pose, corner) pairs: 8 parameters need more than a few
 SCANNING_MONITOR_US = 10_000.0  # board bursts spanning this long: the monitor refreshes its blinks row by row
-MIN_BOARD_PHASE_S = 5.0  # light steps over a shorter span measure the drift coarsely
+MIN_BOARD_PHASE_S = 5.0  # board blinks over a shorter span: named as the cause when the drift is expected over target
+MIN_BOARD_STEPS = 8  # fewer board steps paired: the drift rests on the LED's last second (named as the cause)
+_CLUSTER_GAP_US = 20_000.0  # steps closer than this share one frame or blink (and its errors)
 
 
 @dataclass
@@ -75,7 +81,7 @@ class PoseQuality:
 class Limit:
     """A target this rig cannot meet, whatever the take: which part, why (the rig's own figures), what to expect."""
 
-    name: str  # short: "coarse event sensor", "sub-event-pixel target", "scanning monitor", "short board phase"
+    name: str  # short: "coarse event sensor", "sub-event-pixel target", "scanning monitor", "short board phase", ...
     part: str  # the calibration part it limits: "homography", "clock", "drift"
     reason: str
     expect: str
@@ -269,7 +275,9 @@ def _homography_limits(trust: HomographyTrust, rs_size, event_size, rs_square_px
 
 
 def _sync_limits(sync, bursts: dict, expected: dict, span_us) -> list[Limit]:
-    """A monitor whose blinks scan over ms, and a board phase too short for the drift (from the events)."""
+    """The clock or drift this session cannot time to the target, named from its own figures: what it expects
+    (`_sync_expectation`), and what in the session makes it so (a monitor that scans its blinks, a short board
+    phase, few board blinks paired, loose steps). A session whose expectation meets the targets names none."""
     clock_us, drift_ppm = _sync_expectation(sync, span_us)
     expected.update(clock_us=_rounded(clock_us), drift_ppm=_rounded(drift_ppm))
     times = np.asarray(bursts.get("times", ()), float)
@@ -280,34 +288,66 @@ def _sync_limits(sync, bursts: dict, expected: dict, span_us) -> list[Limit]:
     method = str(getattr(sync.method, "value", sync.method))
     if method in ("triggers", "sync markers"):  # the wire (or a sync box) times the clock, not the light steps
         return []
-    at = (f"the clock within about {clock_us:.1f} us and the drift within {drift_ppm:.2f} ppm (3 sigma of this "
-          "session's sync residuals)") if method in _FINE_SYNC else \
-        "the clock to 0.2 ms at best: the light-step fit failed"
-    limits = []
-    if scan_us >= SCANNING_MONITOR_US:
-        limits.append(Limit("scanning monitor", "clock", f"the board's monitor scans each blink over "
-                            f"{scan_us / 1e3:.0f} ms (its bursts in the events last that long), so a blink times "
-                            "the clock to a part of that", at))
-    if len(times) > 1 and phase_s < MIN_BOARD_PHASE_S:
-        limits.append(Limit("short board phase", "drift", f"the board blinked over only {phase_s:.1f} s (poses of "
-                            f"about {phase_s / 6:.2f} s), under the {MIN_BOARD_PHASE_S:g} s the drift needs", at))
-    return limits
+    scanning = scan_us >= SCANNING_MONITOR_US
+    if method not in _FINE_SYNC:
+        name = "scanning monitor" if scanning else "no light-step sync"
+        why = (f"the board's monitor scans each blink over {scan_us / 1e3:.0f} ms" if scanning else
+               "the board blinks and LED edges in the frames did not pair with bursts in the events")
+        return [Limit(name, "clock", f"{why}, and the light-step fit failed", "the clock to 0.2 ms at best")]
+    clock_over, drift_over = clock_us > TARGETS["clock_us"], drift_ppm > TARGETS["drift_ppm"]
+    if not (clock_over or drift_over):  # NaN (too few residuals to say) compares False: not named
+        return []
+    steps = getattr(sync, "steps", {}) or {}
+    board = int(steps.get("board", 0))
+    facts = [f"{board} board steps and {int(steps.get('led', 0))} LED edges paired, residual RMS "
+             f"{sync.residual_rms_us:.2f} us"]
+    if scanning:
+        facts.append(f"the monitor scans each blink over {scan_us / 1e3:.0f} ms")
+    if len(times) > 1:
+        facts.append(f"board blinks over {phase_s:.1f} s")
+    # The cause named first: what the session measured that most limits the steps' span and count.
+    if scanning and board < MIN_BOARD_STEPS:
+        name = "scanning monitor"
+    elif len(times) > 1 and phase_s < MIN_BOARD_PHASE_S:
+        name = "short board phase"
+    elif board < MIN_BOARD_STEPS:
+        name = "few board steps"
+    else:
+        name = "loose light steps"
+    over = " and ".join(w for w, o in ((f"the clock to {clock_us:.1f} us", clock_over),
+                                       (f"the drift to {drift_ppm:.2f} ppm", drift_over)) if o)
+    return [Limit(name, "clock" if clock_over else "drift",
+                  f"this session's light steps time {over} (3 sigma), over the {TARGETS['clock_us']:g} us / "
+                  f"{TARGETS['drift_ppm']:g} ppm targets: " + ", ".join(facts),
+                  f"the clock within about {clock_us:.1f} us and the drift within {drift_ppm:.2f} ppm")]
 
 
 def _sync_expectation(sync, span_us=None) -> tuple[float, float]:
     """3 sigma of the clock (largest over `span_us`, else the residuals' span, us) and of the drift (ppm), from
-    the residuals' scatter: a straight-line fit's standard errors (the residuals are not all independent: a
-    guide, not a bound)."""
+    the residuals of a straight-line fit.
+
+    The steps of one frame or one blink share its errors (one burst, one frame's timing), so the residuals are
+    grouped into clusters (steps less than `_CLUSTER_GAP_US` apart) and the cluster-robust (sandwich) variance
+    is taken where it exceeds the plain one, which counts every step as independent."""
     r = np.asarray(sync.residuals_us, float)
     t = np.asarray(sync.residual_times_us, float)
     if len(r) < 3 or len(t) != len(r) or np.ptp(t) <= 0:
         return float("nan"), float("nan")
+    order = np.argsort(t)
+    r, t = r[order], t[order]
+    dt = t - t.mean()
+    spread = float(np.sum(dt ** 2))
     s = float(np.sqrt(np.sum(r ** 2) / (len(r) - 2)))
-    spread = float(np.sum((t - t.mean()) ** 2))
-    slope = s / np.sqrt(spread)
+    var_mean, var_slope = s ** 2 / len(r), s ** 2 / spread
+    cluster = np.r_[0, np.cumsum(np.diff(t) > _CLUSTER_GAP_US)]
+    n = int(cluster[-1]) + 1
+    if n >= 3:
+        correction = n / (n - 2)  # small-sample: the two fitted parameters
+        var_mean = max(var_mean, correction * float(np.sum(np.bincount(cluster, r) ** 2)) / len(r) ** 2)
+        var_slope = max(var_slope, correction * float(np.sum(np.bincount(cluster, dt * r) ** 2)) / spread ** 2)
     ends = np.asarray(span_us if span_us is not None else (t.min(), t.max()), float)
-    clock = np.sqrt(s ** 2 / len(r) + np.max((np.r_[ends, t] - t.mean()) ** 2) * slope ** 2)
-    return 3 * float(clock), 3e6 * float(slope)
+    clock = np.sqrt(var_mean + np.max((np.r_[ends, t] - t.mean()) ** 2) * var_slope)
+    return 3 * float(clock), 3e6 * float(np.sqrt(var_slope))
 
 
 def _coverage(points: list[np.ndarray], size: tuple[int, int]) -> dict:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from calib import load
+from calib.quality import TARGETS
 from drivers.sim import ClockModel, EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig, SyncConfig
 from rig.cli import main
 from rig.simulate import simulate_session
@@ -38,26 +39,29 @@ def test_an_event_sensor_too_coarse_for_the_board_is_named_not_a_silent_homograp
 
 
 @pytest.mark.slow
-def test_a_scanning_monitor_and_short_poses_are_named_with_what_the_rig_can_expect(tmp_path, capsys):
+def test_a_scanning_monitor_is_timed_pixel_by_pixel_and_its_expectation_bounds_the_truth(tmp_path, capsys):
+    # A monitor that scans each blink over 16 ms, poses of 0.5 s: no RS row shows a clean edge of the board's
+    # blinks, so they are timed pixel by pixel (calib.pixel_steps); a limit is named only where the session's
+    # own expectation misses a target.
     config = SimConfig(rs=RSCameraConfig(width=480, height=270, exposure_ns=150_000, line_time_ns=30_000),
                        events=EventCameraConfig(width=480, height=270, scale=0.95), clock=ClockModel(drift_ppm=20.0),
                        scene=SceneConfig(name="calibration", pose_s=0.5, monitor_scan_s=0.016),
                        sync=SyncConfig(enabled=False), seed=5)
     printed, data = _calibrate(tmp_path, capsys, config, 4.0)
     quality = data["quality"]
-    names = [lim["name"] for lim in quality["limits"]]
-    assert "scanning monitor" in names and "short board phase" in names
-    assert "limit: scanning monitor (clock): the board's monitor scans each blink over" in printed
-    assert "limit: short board phase (drift): the board blinked over only 3.0 s" in printed
     expected = quality["expected"]
     assert expected["monitor_scan_ms"] >= 15 and expected["board_phase_s"] < 5
-    # What the verdict expects is the session's own estimate, near the truth it never saw (a guide: within 3x).
+    assert data["residuals"]["sync"]["steps"]["board"] >= 4  # the scanned blinks are in the fit
     calibration = load(tmp_path / "calib.json")
     t_event = config.clock.ev_us(np.linspace(0.0, 4.0, 41))
     drift_error = abs(calibration.clock.drift_ppm - 20.0)
-    assert drift_error / 3 <= expected["drift_ppm"] <= 3 * max(drift_error, 0.1)
     clock_error = float(np.abs(calibration.clock.rs_us(t_event) - config.clock.event_to_rs.rs_us(t_event)).max())
-    assert clock_error / 3 <= expected["clock_us"] <= 3 * max(clock_error, 1.0)
+    assert clock_error <= TARGETS["clock_us"] and drift_error <= TARGETS["drift_ppm"]
+    # What the verdict expects is the session's own 3-sigma estimate: at or above the truth it never saw.
+    assert clock_error <= expected["clock_us"] <= 5 * max(clock_error, 1.0)
+    assert drift_error <= expected["drift_ppm"] <= 5 * max(drift_error, 0.1)
+    timed = [lim for lim in quality["limits"] if lim["part"] in ("clock", "drift")]
+    assert bool(timed) == (expected["clock_us"] > TARGETS["clock_us"] or expected["drift_ppm"] > TARGETS["drift_ppm"])
     from rig.demo import calibration_errors
 
     homography = calibration_errors(calibration, SimRig(config))["homography_rms_px"]

@@ -179,24 +179,39 @@ def test_a_sub_event_pixel_target_and_a_coarse_event_sensor_are_named_from_the_v
     assert assess_quality([], None, RS, (640, 360), line=_Line(), rs_square_px=30.0).limits == []
 
 
-def test_a_scanning_monitor_and_a_short_board_phase_are_named_without_the_wire():
+def test_a_sync_limit_is_named_only_where_the_session_expects_to_miss_and_says_what_makes_it_so():
     views = [v for k, c in enumerate(CENTRES) for v in _pose(k, c)]
     rng = np.random.default_rng(6)
     t = np.sort(rng.uniform(0, 7e6, 80))
     sync = SyncResult(scale=1.0, offset_us=0.0, method=SyncMethod.LIGHT_STEPS, pairs=80, residuals_us=
-                      rng.normal(0, 1.0, 80).tolist(), residual_times_us=t.tolist())
+                      rng.normal(0, 1.0, 80).tolist(), residual_times_us=t.tolist(), steps={"board": 40, "led": 40})
     blinks = np.arange(0, 3e6, 1.25e5)
     scanning = {"times": blinks, "spans": (blinks - 1000, blinks + 17_000)}
+    # Steps over 7 s time the clock well within the targets: a scanning monitor alone names nothing.
     q = assess_quality(views, H_EVENT_TO_RS, RS, EV, sync=sync, line=_Line(), board_bursts=scanning,
                        span_us=(0.0, 7e6))
+    assert [lim.name for lim in q.limits if lim.part != "homography"] == []
+    assert q.expected["monitor_scan_ms"] == 18.0 and 0.0 < q.expected["clock_us"] < 5.0
+    # Steps only in the last second (the LED's), a few us apart: the drift over 7 s is not timed.
+    late = np.sort(rng.uniform(6e6, 7e6, 80))
+    loose = SyncResult(scale=1.0, offset_us=0.0, method=SyncMethod.LIGHT_STEPS, pairs=80, residual_rms_us=3.0,
+                       residuals_us=rng.normal(0, 3.0, 80).tolist(), residual_times_us=late.tolist(),
+                       steps={"board": 2, "led": 78})
+    q = assess_quality(views, H_EVENT_TO_RS, RS, EV, sync=loose, line=_Line(), board_bursts=scanning,
+                       span_us=(0.0, 7e6))
     named = {lim.name: lim for lim in q.limits if lim.part != "homography"}
-    assert sorted(named) == ["scanning monitor", "short board phase"]
-    assert "scans each blink over 18 ms" in named["scanning monitor"].reason
-    assert "the board blinked over only 2.9 s" in named["short board phase"].reason
-    assert q.expected["monitor_scan_ms"] == 18.0 and 0.0 < q.expected["drift_ppm"] < 1.0
-    assert "drift within" in named["short board phase"].expect
+    assert sorted(named) == ["scanning monitor"]
+    reason = named["scanning monitor"].reason
+    assert "2 board steps and 78 LED edges paired" in reason and "scans each blink over 18 ms" in reason
+    assert q.expected["drift_ppm"] > 0.5 and "drift within" in named["scanning monitor"].expect
+    q = assess_quality(views, H_EVENT_TO_RS, RS, EV, sync=loose, line=_Line(), board_bursts={
+        "times": blinks, "spans": (blinks - 2500, blinks + 2500)}, span_us=(0.0, 7e6))
+    assert [lim.name for lim in q.limits if lim.part != "homography"] == ["short board phase"]
+    assert "board blinks over 2.9 s" in q.limits[-1].reason
     blinks = np.arange(0, 6e6, 1.25e5)
     still = {"times": blinks, "spans": (blinks - 2500, blinks + 2500)}
+    q = assess_quality(views, H_EVENT_TO_RS, RS, EV, sync=loose, line=_Line(), board_bursts=still, span_us=(0.0, 7e6))
+    assert [lim.name for lim in q.limits if lim.part != "homography"] == ["few board steps"]
     q = assess_quality(views, H_EVENT_TO_RS, RS, EV, sync=sync, line=_Line(), board_bursts=still)
     assert [lim.name for lim in q.limits if lim.part != "homography"] == []
     wired = SyncResult(scale=1.0, offset_us=0.0, method=SyncMethod.TRIGGERS, pairs=80,
