@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 
 from calib.errors import CalibrationError
+from calib.frame_levels import MIN_LEVEL_SPAN, FrameLevels, frame_levels
 from calib.line_time import LineTimeResult, led_edges, readout_order
 from calib.pixel_steps import PixelSteps, pixel_step_times, rs_pixel_steps
 from calib.time_sync import SyncMethod, SyncResult
@@ -38,8 +39,6 @@ from calib.time_sync import SyncMethod, SyncResult
 __all__ = ["RSSteps", "event_step_times", "fit_light_steps", "rs_light_steps", "split_bursts",
            "sync_from_light_steps"]
 
-_NEIGHBOURS = 4  # frames each side that give a pixel's two levels
-_MIN_LEVEL_SPAN = 0.12  # of full scale: a pixel whose levels differ less does not blink
 _REGION_ROWS = 16  # RS rows each side of an edge whose event pixels time its burst
 _MIN_ROW_SPREAD = 0.25  # of the frame height: edges this far apart give the line time
 _MIN_DRIFT_SPAN_US = 500_000.0  # steps spread over this long give the drift
@@ -159,13 +158,6 @@ def _same_polarity_gap(times: np.ndarray, polarity: np.ndarray) -> float:
     return float(np.median(gaps)) if len(gaps) else np.inf
 
 
-def _gray(frame) -> np.ndarray:
-    image = frame.image.astype(np.float32)
-    image = image.mean(axis=2) if image.ndim == 3 else image
-    full = 255.0 if frame.image.dtype == np.uint8 else float((1 << frame.bit_depth) - 1)
-    return image / full
-
-
 def _crossings(profile: np.ndarray, margin: int) -> tuple[np.ndarray, np.ndarray]:
     """Sub-row half-way crossings of a 0..1 profile with a clean level `margin` rows on either side."""
     s = profile - 0.5
@@ -188,22 +180,21 @@ def _crossings(profile: np.ndarray, margin: int) -> tuple[np.ndarray, np.ndarray
     return positions, rising.astype(int)
 
 
-def rs_light_steps(frames: list) -> RSSteps:
-    """Every light step the frames show as an edge between two levels, located to a fraction of a row."""
+def rs_light_steps(frames: list, levels: FrameLevels | None = None) -> RSSteps:
+    """Every light step the frames show as an edge between two levels, located to a fraction of a row.
+
+    `levels`: `frame_levels(frames)`, when the caller already has it."""
     out: dict[str, list] = {k: [] for k in ("base_us", "row", "polarity", "frame", "y", "x_lo", "x_hi")}
     if len(frames) < 3:
         return RSSteps(**{k: np.zeros(0) for k in out})
-    grays = [_gray(f) for f in frames]
-    starts = np.array([f.exposure_start_ns / 1e3 for f in frames])
-    period = float(np.median(np.diff(starts)))
+    levels = levels or frame_levels(frames)
+    grays = levels.grays
     h, w = grays[0].shape
     for k, frame in enumerate(frames):
-        near = [j for j in range(max(0, k - _NEIGHBOURS), min(len(frames), k + _NEIGHBOURS + 1))
-                if abs(starts[j] - starts[k]) <= (_NEIGHBOURS + 0.5) * period]
-        stack = np.stack([grays[j] for j in near])
+        stack = np.stack([grays[j] for j in levels.neighbours(k)])
         lo, hi = stack.min(axis=0), stack.max(axis=0)
         span = hi - lo
-        blinking = span > _MIN_LEVEL_SPAN
+        blinking = span > MIN_LEVEL_SPAN
         enough = blinking.sum(axis=1) >= max(8, w // 50)
         line_us = frame.line_time_ns / 1e3 if frame.line_time_ns > 0 else 40.0
         margin = int(np.ceil(frame.exposure_ns / 1e3 / line_us / 2)) + 2
@@ -232,7 +223,7 @@ def rs_light_steps(frames: list) -> RSSteps:
             cols = np.flatnonzero(blinking[rows].any(axis=0))
             if not len(cols):
                 continue
-            out["base_us"].append(starts[k] + frame.exposure_ns / 2e3)
+            out["base_us"].append(levels.starts_us[k] + frame.exposure_ns / 2e3)
             out["row"].append(pos)
             out["polarity"].append(up)
             out["frame"].append(k)
@@ -249,12 +240,12 @@ def _own_rows_profile(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     left out, so a still board is no band pattern.
     """
     spread = np.percentile(gray, 95, axis=0) - np.percentile(gray, 5, axis=0)
-    if spread.max() < _MIN_LEVEL_SPAN:
+    if spread.max() < MIN_LEVEL_SPAN:
         return None
     lit = spread >= 0.5 * spread.max()
     rows = gray[:, lit].mean(axis=1)
     low, high = np.percentile(rows, 5), np.percentile(rows, 95)
-    if high - low < _MIN_LEVEL_SPAN / 2:
+    if high - low < MIN_LEVEL_SPAN / 2:
         return None
     profile = (rows - low) / (high - low)
     pixels = (gray[:, lit] - low) / (high - low)
@@ -430,7 +421,8 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
     Raises:
         CalibrationError: fewer than 6 light steps seen by both cameras, or pairs that do not line up.
     """
-    steps = rs_light_steps(frames)
+    levels = frame_levels(frames) if len(frames) >= 3 else None  # one grey copy for the row and pixel steps
+    steps = rs_light_steps(frames, levels)
     if len(steps) < 4:
         raise CalibrationError(f"only {len(steps)} light steps (band edges) in the RS frames; at least 4 are needed")
     reported = frames[0].line_time_ns / 1e3 if frames[0].line_time_ns > 0 else None
@@ -443,7 +435,8 @@ def sync_from_light_steps(frames: list, cd: np.ndarray, coarse: SyncResult, *, l
     row_led, row_window = _search_windows(bursts, clock.event_us(steps.base_us + line * steps.row), window_us)
     # Frames whose rows show no clean edge (a scanning monitor's blinks) are timed pixel by pixel, where the
     # homography says which event pixel sees which RS pixel; searched as widely as a board blink.
-    pixels = (rs_pixel_steps(frames, skip=set(row_steps.frame.tolist())) if homography_event_to_rs is not None
+    pixels = (rs_pixel_steps(frames, skip=set(row_steps.frame.tolist()), levels=levels)
+              if homography_event_to_rs is not None
               else PixelSteps(np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)))
     pixel_window = np.full(len(pixels), min(20 * window_us, 0.3 * _same_polarity_gap(*bursts["board"])))
     rs_size = (frames[0].width, frames[0].height)

@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from calib.frame_levels import MIN_LEVEL_SPAN, FrameLevels, frame_levels
+
 __all__ = ["PixelSteps", "pixel_step_times", "rs_pixel_steps"]
 
-_NEIGHBOURS = 4  # frames each side that give a pixel's two levels (as calib.light_steps)
-_MIN_LEVEL_SPAN = 0.12  # of full scale: a pixel whose levels differ less does not blink
 _CLEAN = 0.1  # the frames before and after: within this share of the low and high level
 _MIN_PIXELS = 30  # RS pixels (and event pixels paired) below this make no step
 
@@ -41,31 +41,21 @@ class PixelSteps:
         return len(self.base_us)
 
 
-def _gray(frame) -> np.ndarray:
-    image = frame.image.astype(np.float32)
-    image = image.mean(axis=2) if image.ndim == 3 else image
-    full = 255.0 if frame.image.dtype == np.uint8 else float((1 << frame.bit_depth) - 1)
-    return image / full
-
-
-def rs_pixel_steps(frames: list, skip: set[int] = frozenset()) -> PixelSteps:
+def rs_pixel_steps(frames: list, skip: set[int] = frozenset(), levels: FrameLevels | None = None) -> PixelSteps:
     """Every frame (not in `skip`) whose pixels caught a step inside their exposure: low in the frame before,
-    high in the frame after (or the reverse), in between in this one."""
+    high in the frame after (or the reverse), in between in this one. `levels`: `frame_levels(frames)`."""
     out = {k: [] for k in ("base_us", "polarity", "frame", "xy", "row", "shift_us")}
     if len(frames) >= 3:
-        grays = [_gray(f) for f in frames]
-        starts = np.array([f.exposure_start_ns / 1e3 for f in frames])
-        period = float(np.median(np.diff(starts)))
+        levels = levels or frame_levels(frames)
+        grays, starts, period = levels.grays, levels.starts_us, levels.period_us
         h = grays[0].shape[0]
         for k in range(1, len(frames) - 1):
             # Both neighbours must be the adjacent frames (no frame dropped between): they bound the moment.
             if k in skip or starts[k + 1] - starts[k - 1] > 2.5 * period:
                 continue
-            near = [j for j in range(max(0, k - _NEIGHBOURS), min(len(frames), k + _NEIGHBOURS + 1))
-                    if abs(starts[j] - starts[k]) <= (_NEIGHBOURS + 0.5) * period]
-            stack = np.stack([grays[j] for j in near])
+            stack = np.stack([grays[j] for j in levels.neighbours(k)])
             lo, span = stack.min(axis=0), np.ptp(stack, axis=0)
-            blinking = span > _MIN_LEVEL_SPAN
+            blinking = span > MIN_LEVEL_SPAN
             if blinking.sum() < _MIN_PIXELS:
                 continue
             share = [np.where(blinking, (grays[j] - lo) / np.maximum(span, 1e-6), np.nan) for j in (k - 1, k, k + 1)]
