@@ -7,7 +7,7 @@
 Steps, each resumable (rerun the same command after a stop and it goes on where it was):
 
 1. **Data** (`OUT/data`): photograph training samples at the public benchmarks' motion (`inference.dataset
-   --textures benchmark`: the installed photographs' train side, skews of 3 to 45 px, exposures 0 to 2 ms, the
+   --textures benchmark`: the installed photographs' train side, skews of 4 to 45 px, exposures 0 to 2 ms, the
    fitted sensor noise and a third noisy sensors, 0.4-1.2 event px per RS px; issue 28) and a
    quarter as many built-in-texture samples, so the model keeps what it knew; shards written in
    parallel on every core, existing shards skipped.

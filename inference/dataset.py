@@ -33,6 +33,7 @@ from calib.calibration import Calibration
 from drivers.events import EVENT_DTYPE
 from drivers.interface import decode_packets
 from drivers.sim import ClockModel, EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig, SyncConfig
+from drivers.sim.rig import frame_start_s
 from drivers.sim.textures import TEXTURES
 from inference.errors import DataError
 from inference.photos import photo_split
@@ -52,17 +53,21 @@ SPLITS = {"train": (0, 1_000_000, TRAIN_TEXTURES, False),
 PHOTO_SPLITS = {"train": (4_000_000, 5_000_000, "train", False),
                 "test-clean": (5_000_000, 5_001_000, "eval", False),
                 "test-noisy": (6_000_000, 6_001_000, "eval", True)}
-# The same photographs at the public benchmarks' motion (issue 28): skews of 3 to 45 px over the readout and
-# exposures of 0 to 2 ms, where the RS input scores 19 to 24 dB as on Fastec-RS, Gev-RS and rsgen's defaults.
+# The same photographs at the public benchmarks' motion (issue 28): skews of 4 to 45 px over the readout and
+# exposures of 0 to 2 ms. The RS input scores about 26 dB at 192x128 (rsgen and Fastec-RS: 21 dB at 640x360):
+# the view shows a smaller part of each photograph than rsgen's, so the same skew in px changes fewer edges.
 # Training mixes the sensors (noisy None): a third of its rigs have the noisy side's sensor.
 BENCHMARK_SPLITS = {"train": (7_000_000, 8_000_000, "train", None),
                     "test-clean": (8_000_000, 8_001_000, "eval", False),
                     "test-noisy": (9_000_000, 9_001_000, "eval", True)}
-BENCHMARK_SKEW_PX = (3.0, 45.0)
+BENCHMARK_SKEW_PX = (4.0, 45.0)
+SAMPLE_FRAME = 2  # the frame a sample is cut from: its events start after the sensors' first frames
 PHOTO_TARGET_ROWS = (0.0, 0.5, 1.0)  # held-out photograph targets: the first, middle and last row's time
 # The motion subsets of the evaluation tables, by scene: the whole view moves (pan: shake, rotation, zoom),
 # only an object moves (a fan in front of a still background), or both (objects over a slow pan).
-MOTIONS = {"pan": "global", "blade": "object", "objects": "mixed"}
+MOTIONS = {"pan": "global", "blade": "object", "crossing": "object", "objects": "mixed"}
+# The benchmarks' scene mix (rsgen's and the public sets' thirds of camera, object and both), by scene.
+BENCHMARK_SCENES = {"pan": 0.35, "objects": 0.25, "crossing": 0.25, "blade": 0.15}
 
 
 @dataclass
@@ -138,22 +143,28 @@ def benchmark_config(seed: int, *, textures: tuple[str, ...], noisy: bool | None
                      size: tuple[int, int] = (192, 128)) -> SimConfig:
     """`photo_config` at the benchmarks' motion: the speed is drawn as a skew in pixels over the readout.
 
-    The skew (speed x readout) is log-uniform in `BENCHMARK_SKEW_PX`: in pixels, because a convolutional
+    The skew (speed x readout) is uniform in `BENCHMARK_SKEW_PX`: in pixels, because a convolutional
     model meets displacements in pixels whatever the frame size (40 px at 640x360 is 40 px here too). The
     exposure is near zero for a third of the rigs (sharp rows, rsgen's default) and up to 2 ms otherwise.
-    `noisy` None: the noisy sensor for a third of the seeds, drawn from the seed.
+    The scene is drawn from `BENCHMARK_SCENES` (a still camera with objects crossing it, `crossing`, among
+    them). `noisy` None: the noisy sensor for a third of the seeds, drawn from the seed.
     """
     rng = np.random.default_rng([seed, 28])  # its own stream: photo_config's draws stay what they were
     if noisy is None:
         noisy = bool(rng.random() < 1 / 3)
     base = photo_config(seed, textures=textures, noisy=noisy, size=size)
-    skew = float(np.exp(rng.uniform(*np.log(BENCHMARK_SKEW_PX))))
+    skew = float(rng.uniform(*BENCHMARK_SKEW_PX))
     exposure_ns = int(rng.uniform(10_000, 100_000) if rng.random() < 1 / 3 else rng.uniform(100_000, 2_000_000))
     rs = base.rs
     readout_s = (rs.height - 1) * rs.line_time_ns / 1e9
     fps = min(60.0, 0.9e9 / ((rs.height - 1) * rs.line_time_ns + exposure_ns))
-    scene = dataclasses.replace(base.scene, speed=skew / readout_s)
-    return dataclasses.replace(base, scene=scene, rs=dataclasses.replace(rs, exposure_ns=exposure_ns, fps=fps))
+    rs = dataclasses.replace(rs, exposure_ns=exposure_ns, fps=fps)
+    name = str(rng.choice(list(BENCHMARK_SCENES), p=list(BENCHMARK_SCENES.values())))
+    # The objects meet their drawn places while the sample's frame is read out: at these speeds they
+    # would otherwise have left the view by then (frame 2 is 35 to 70 ms in; 200 px at 6000 px/s).
+    meet_s = float(frame_start_s(rs, SAMPLE_FRAME)) + (readout_s + exposure_ns / 1e9) * float(rng.uniform(0.2, 0.8))
+    scene = dataclasses.replace(base.scene, name=name, speed=skew / readout_s, meet_s=meet_s)
+    return dataclasses.replace(base, scene=scene, rs=rs)
 
 
 def split_configs(split: str, textures: str = "builtin"):
@@ -192,7 +203,7 @@ def true_calibration(rig: SimRig) -> Calibration:
                        clock_offset_us=-clock.ev_at_rs_zero * scale, line_time_us=rs.line_time_ns / 1000)
 
 
-def make_sample(config: SimConfig, *, frame: int = 2, targets: int = 3,
+def make_sample(config: SimConfig, *, frame: int = SAMPLE_FRAME, targets: int = 3,
                 rows: tuple[float, ...] | None = None) -> Sample:
     """Simulate up to `frame` and return it with its window's events and GS truth at random target times.
 
@@ -288,7 +299,7 @@ def main() -> None:
     parser.add_argument("--textures", choices=("builtin", "photos", "benchmark"), default="builtin",
                         help="scene textures: scikit-image's and procedural ones, or the installed photographs "
                              "(python -m inference.photos lists them) with the fitted sensor noise, or those "
-                             "photographs at the public benchmarks' motion (skews of 3 to 45 px, exposures 0-2 ms)")
+                             "photographs at the public benchmarks' motion (skews of 4 to 45 px, objects crossing a still view, exposures 0-2 ms)")
     parser.add_argument("--per-shard", type=_at_least(1), default=50, help="samples per .npz file")
     args = parser.parse_args()
     try:

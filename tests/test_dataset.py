@@ -102,6 +102,21 @@ def test_benchmark_motion_draws_skews_in_pixels_over_the_readout():
         exposures.append(config.rs.exposure_ns / 1e6)
         noisy.append(config.events.background_hz > benchmark_config(seed, textures=TRAIN_TEXTURES).events.background_hz)
     assert BENCHMARK_SKEW_PX[0] <= min(skews) and max(skews) <= BENCHMARK_SKEW_PX[1]
-    assert max(skews) > 25 and min(skews) < 6  # the range is used, not one end of it
+    assert max(skews) > 35 and min(skews) < 8 and 20 < np.mean(skews) < 30  # uniform over the range
     assert 0 < min(exposures) < 0.1 and 1.0 < max(exposures) <= 2.0
     assert 5 < sum(noisy) < 40  # about a third of the training rigs have the noisy sensor
+
+
+def test_benchmark_objects_meet_inside_the_sample_frame():
+    """The moving objects are at their drawn places during the sample frame's readout, every scene in the mix."""
+    from drivers.sim.rig import frame_start_s
+    from inference.dataset import BENCHMARK_SCENES, SAMPLE_FRAME, benchmark_config
+
+    names = set()
+    for seed in range(40):
+        config = benchmark_config(seed, textures=TRAIN_TEXTURES, noisy=None)
+        rs, names = config.rs, names | {config.scene.name}
+        start = float(frame_start_s(rs, SAMPLE_FRAME))
+        end = start + ((rs.height - 1) * rs.line_time_ns + rs.exposure_ns) / 1e9
+        assert start < config.scene.meet_s < end
+    assert names == set(BENCHMARK_SCENES)

@@ -264,3 +264,15 @@ def test_a_refreshing_monitor_reaches_the_boards_rows_in_turn():
     rows = np.flatnonzero(changed.any(axis=1))
     lit_rows = np.flatnonzero((np.abs(still.render(first - 0.001) - still.render(first + 0.001)) > 0.1).any(axis=1))
     assert rows.min() == lit_rows.min() and rows.max() < lit_rows.max() - 20
+
+
+@pytest.mark.parametrize("name", ["objects", "crossing"])
+def test_fast_objects_are_in_view_at_their_meeting_time(name):
+    """A late frame of a fast scene still shows its objects (`meet_s`); from the session's start they would be gone."""
+    speed, meet = 6000.0, 0.05  # 300 px by then: more than the view's width
+    moving = make_scene(name, (160, 96), seed=3, speed=speed, meet_s=meet)
+    still = dataclasses.replace(moving, layers=moving.layers[:1])  # the background alone
+    assert float(np.abs(moving.render(meet) - still.render(meet)).mean()) > 0.02
+    if name == "crossing":  # a still camera: without the meeting time nothing at all moves by then
+        late = make_scene(name, (160, 96), seed=3, speed=speed)
+        assert float(np.abs(late.render(meet) - late.render(meet + 0.002)).max()) == 0

@@ -47,6 +47,9 @@ class SceneConfig:
     board_avoids: str = ""
     # How long the board is held still in each of its six poses (charuco, calibration: 0.5 to 2 s by hand).
     pose_s: float = 1.0
+    # When the moving objects (objects, crossing) are at their drawn places, in s. 0 puts them there at the
+    # session's start; a training sample of a late frame sets its frame's time, or fast objects have left the view.
+    meet_s: float = 0.0
 
     def __post_init__(self) -> None:
         from drivers.sim.scenes import MONITOR_SCENES, SCENES
@@ -110,7 +113,7 @@ class SimConfig:
 _POSITIVE = {"width", "height", "fps", "line_time_ns", "exposure_ns", "scale", "packet_us", "dt_min_us", "dt_max_us",
              "max_step", "speed", "blink_hz", "led_hz", "c_pos", "c_neg", "pose_s"}
 _NON_NEGATIVE = {"full_well_e", "read_noise_dn", "blur_samples", "c_sigma", "refractory_us", "background_hz",
-                 "jitter_us", "host_latency_ns", "monitor_scan_s"}
+                 "jitter_us", "host_latency_ns", "monitor_scan_s", "meet_s"}
 _PROBABILITY = {"drop_trigger_prob", "drop_frame_prob"}
 _MAX_PIXELS = 16384
 
@@ -152,6 +155,11 @@ def _checked(table: str, name: str, value, cls):
     return value
 
 
+def frame_start_s(rs, k: np.ndarray | int) -> np.ndarray:
+    """True time (s) when frame k of a simulated RS camera with config `rs` starts exposing its first row."""
+    return _FIRST_FRAME_S + np.asarray(k, np.float64) * rs.frame_period_ns * 1e-9
+
+
 class SimRig:
     """The simulated rig and its ground truth."""
 
@@ -162,14 +170,14 @@ class SimRig:
         self.scene = scene or make_scene(sc.name, (rs.width, rs.height), seed=self.config.seed, speed=sc.speed,
                                          texture=sc.texture, color=sc.color, blink_hz=sc.blink_hz, led_hz=sc.led_hz,
                                          monitor_scan_s=sc.monitor_scan_s, board_avoids=sc.board_avoids,
-                                         pose_s=sc.pose_s)
+                                         pose_s=sc.pose_s, meet_s=sc.meet_s)
         self.event_from_rs = beam_splitter_homography(self.config.events, (rs.width, rs.height))
         self.rs_from_event = np.linalg.inv(self.event_from_rs)
 
     # --- timing -------------------------------------------------------------------------------
     def frame_start_tau(self, k: np.ndarray | int) -> np.ndarray:
         """True time when frame k's first row starts exposing."""
-        return _FIRST_FRAME_S + np.asarray(k, np.float64) * self.config.rs.frame_period_ns * 1e-9
+        return frame_start_s(self.config.rs, k)
 
     def frame_count(self, duration_s: float) -> int:
         return int(np.floor((duration_s - _FIRST_FRAME_S) * self.config.rs.fps)) + 1

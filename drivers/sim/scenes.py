@@ -6,6 +6,7 @@
 | translate | a textured plane, pure horizontal translation | the analytic skew check |
 | objects | a slow pan behind independently moving foreground objects | intra-frame occlusion |
 | blade | a fast rotating fan in front of a still background | strong non-rigid RS distortion |
+| crossing | one or two large objects crossing a still background fast | occlusion and disocclusion at speed |
 | city | a fast pan along a colour street of buildings, a spinning fan in front | showing RS bend (`rig demo`) |
 | static | nothing | zero-event check |
 | charuco | a blinking ChArUco board on a monitor, in several poses | homography calibration |
@@ -45,6 +46,15 @@ def _disc_sprite(texture: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarr
     return np.ascontiguousarray(cv2.GaussianBlur(tex, *blur)), cv2.GaussianBlur(alpha, *blur)
 
 
+def _box_sprite(tex: np.ndarray, alpha: np.ndarray, aspect: float) -> tuple[np.ndarray, np.ndarray]:
+    """A disc sprite's texture in a rectangle of the disc's height and `aspect` times its width (anti-aliased)."""
+    d = alpha.shape[0]
+    half_w, half_h = min(d / 2 - 3, (d / 2 - 3) * aspect), min(d / 2 - 3, (d / 2 - 3) / aspect)
+    yy, xx = np.mgrid[:d, :d] - (d - 1) / 2
+    box = np.clip(np.minimum(half_w - np.abs(xx), half_h - np.abs(yy)) + 0.5, 0, 1).astype(np.float32)
+    return tex, cv2.GaussianBlur(box, (0, 0), _OPTICAL_BLUR_SIGMA)
+
+
 @dataclass(frozen=True)
 class _Request:
     """What `make_scene` was asked for, handed to the scene's builder."""
@@ -60,6 +70,7 @@ class _Request:
     monitor_scan_s: float
     board_avoids: str
     pose_s: float
+    meet_s: float
     rng: np.random.Generator  # one stream per scene, drawn from in the builder's order
 
     @property
@@ -71,6 +82,23 @@ class _Request:
         tex = _background(self.texture, self.size, self.seed, self.color)
         return TextureLayer(tex, SmoothMotion(base=placement(tex.shape, self.size), center=self.center, **motion))
 
+    def mover(self, tex: np.ndarray, alpha: np.ndarray, at: tuple[float, float], velocity: tuple[float, float],
+              angular_velocity: float) -> TextureLayer:
+        """An object that passes `at` (image px) at `meet_s`, moving at `velocity` px/s."""
+        start = (at[0] - velocity[0] * self.meet_s, at[1] - velocity[1] * self.meet_s)
+        motion = SmoothMotion(base=placement(tex.shape, self.size, center=start), center=start, velocity=velocity,
+                              angular_velocity=angular_velocity)
+        return TextureLayer(tex, motion, alpha=alpha)
+
+    def sprite_texture(self, k: int) -> np.ndarray:
+        """Object k's texture: a crop of the background's own texture, so a scene never shows a texture
+        outside its split (training scenes would otherwise show the held-out ones)."""
+        if self.texture.startswith(FILE_TEXTURE):
+            return load_texture(self.texture, size=(256, 256), color=self.color, seed=self.seed * 3 + k + 1)
+        source = load_texture(self.texture, size=(512, 512), color=self.color, seed=self.seed * 3 + k + 1)
+        y, x = np.random.default_rng([self.seed, k]).integers(0, 257, size=2)
+        return source[y:y + 256, x:x + 256]
+
 
 # A builder gives a scene's layers (back to front) and the parameters its metadata adds.
 Built = tuple[tuple, dict]
@@ -79,7 +107,7 @@ Built = tuple[tuple, dict]
 def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float = 600.0, texture: str = "dead_leaves",
                color: bool = False, blink_hz: float = 4.0, led_hz: float = 200.0,
                board: dict | None = None, monitor_scan_s: float = 0.0, board_avoids: str = "",
-               pose_s: float = 1.0) -> Scene:
+               pose_s: float = 1.0, meet_s: float = 0.0) -> Scene:
     """Build a named scene for an RS image of `size` = (width, height).
 
     Args:
@@ -90,6 +118,7 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
         monitor_scan_s: the board's monitor refreshes top to bottom in this long (charuco, calibration).
         board_avoids: calibration only: every board pose stays out of this quarter of the field (`QUARTERS`).
         pose_s: charuco, calibration: seconds the board is held in each of its six poses.
+        meet_s: objects, crossing: the time (s) at which the moving objects are at their drawn places.
 
     Raises:
         ValueError: unknown scene or texture.
@@ -99,7 +128,7 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
     if not is_texture(texture):
         raise ValueError(f"make_scene: unknown texture {texture!r}; known: {', '.join(TEXTURES)}")
     request = _Request(size, seed, speed, texture, color, blink_hz, led_hz, board or {}, monitor_scan_s,
-                       board_avoids, pose_s, np.random.default_rng(seed))
+                       board_avoids, pose_s, meet_s, np.random.default_rng(seed))
     layers, extra = _BUILDERS[name](request)
     params = dict(seed=seed, speed=speed, texture=texture, color=color)
     params.update(extra)
@@ -131,22 +160,31 @@ def _objects(r: _Request) -> Built:
     w, h = r.size
     layers = [r.plane(velocity=(0.15 * r.speed, 0.05 * r.speed))]
     for k in range(3):
-        # Objects cut from other crops of the background's own texture, so a scene never shows a
-        # texture outside its split (training scenes would otherwise show the held-out ones).
-        if r.texture.startswith(FILE_TEXTURE):
-            sprite_tex = load_texture(r.texture, size=(256, 256), color=r.color, seed=r.seed * 3 + k + 1)
-        else:
-            source = load_texture(r.texture, size=(512, 512), color=r.color, seed=r.seed * 3 + k + 1)
-            y, x = np.random.default_rng([r.seed, k]).integers(0, 257, size=2)
-            sprite_tex = source[y:y + 256, x:x + 256]
         radius = int(r.rng.uniform(0.12, 0.22) * h)
-        tex, alpha = _disc_sprite(sprite_tex, radius)
-        start = (r.rng.uniform(0.2, 0.8) * w, r.rng.uniform(0.25, 0.75) * h)
+        tex, alpha = _disc_sprite(r.sprite_texture(k), radius)
+        at = (r.rng.uniform(0.2, 0.8) * w, r.rng.uniform(0.25, 0.75) * h)
         heading = r.rng.uniform(0, 2 * np.pi)
-        motion = SmoothMotion(base=placement(tex.shape, r.size, center=start), center=start,
-                              velocity=(r.speed * np.cos(heading), r.speed * np.sin(heading)),
-                              angular_velocity=float(r.rng.uniform(-2, 2)))
-        layers.append(TextureLayer(tex, motion, alpha=alpha))
+        layers.append(r.mover(tex, alpha, at, (r.speed * np.cos(heading), r.speed * np.sin(heading)),
+                              float(r.rng.uniform(-2, 2))))
+    return tuple(layers), {}
+
+
+def _crossing(r: _Request) -> Built:
+    """A still camera; one or two large objects (30 to 55 % of the height) cross the view at `speed`, at up to
+    1.5 times it, each hiding and uncovering background as it goes: the benchmarks' object motion."""
+    w, h = r.size
+    layers = [r.plane()]
+    for k in range(int(r.rng.integers(1, 3))):
+        radius = int(r.rng.uniform(0.15, 0.275) * h)
+        tex, alpha = _disc_sprite(r.sprite_texture(k), radius)
+        if r.rng.random() < 0.5:  # a box as often as a disc: straight edges and corners occlude too
+            aspect = float(r.rng.uniform(0.6, 1.4))
+            tex, alpha = _box_sprite(tex, alpha, aspect)
+        at = (r.rng.uniform(0.25, 0.75) * w, r.rng.uniform(0.3, 0.7) * h)
+        heading = r.rng.uniform(0, 2 * np.pi)
+        speed = r.speed * float(r.rng.uniform(1.0, 1.5))
+        layers.append(r.mover(tex, alpha, at, (speed * np.cos(heading), speed * np.sin(heading)),
+                              float(r.rng.uniform(-1.5, 1.5))))
     return tuple(layers), {}
 
 
@@ -194,7 +232,8 @@ def _calibration(r: _Request) -> Built:
 
 
 # The catalogue (see the table above): a new scene is one builder and one line here.
-_BUILDERS = {"pan": _pan, "translate": _translate, "objects": _objects, "blade": _blade, "city": _city,
+_BUILDERS = {"pan": _pan, "translate": _translate, "objects": _objects, "crossing": _crossing, "blade": _blade,
+             "city": _city,
              "static": _static, "charuco": _charuco, "led": _led, "calibration": _calibration}
 SCENES = tuple(_BUILDERS)
 MONITOR_SCENES = ("charuco", "calibration")  # the scenes whose board is on a monitor (`monitor_scan_s`)
