@@ -299,7 +299,7 @@ def main() -> None:
     parser.add_argument("--textures", choices=("builtin", "photos", "benchmark"), default="builtin",
                         help="scene textures: scikit-image's and procedural ones, or the installed photographs "
                              "(python -m inference.photos lists them) with the fitted sensor noise, or those "
-                             "photographs at the public benchmarks' motion (skews of 4 to 45 px, objects crossing a still view, exposures 0-2 ms)")
+                             "photographs at the public benchmarks' motion (skews of 4 to 45 px, exposures 0-2 ms)")
     parser.add_argument("--per-shard", type=_at_least(1), default=50, help="samples per .npz file")
     args = parser.parse_args()
     try:
