@@ -49,6 +49,9 @@ class Calibration:
     clock_offset_us: float | None = None
     line_time_us: float | None = None
     extra: dict = field(default_factory=dict)
+    # Keys of the file's "clock" object beyond scale and offset_us (another tool's fit details), with the
+    # (scale, offset_us) they were read with: saved again only while the clock is that one, never beside a new fit.
+    clock_extra: tuple[tuple[float, float], dict] | None = field(default=None, repr=False)
 
     # --- applying it ----------------------------------------------------------------------------
     @property
@@ -134,6 +137,8 @@ class Calibration:
             out["homography_event_to_rs"] = np.asarray(self.homography_event_to_rs).tolist()
         if self.clock_scale is not None:
             out["clock"] = {"scale": self.clock_scale, "offset_us": self.clock_offset_us}
+            if self.clock_extra is not None and self.clock_extra[0] == (self.clock_scale, self.clock_offset_us):
+                out["clock"] = {**self.clock_extra[1], **out["clock"]}
         if self.line_time_us is not None:
             out["line_time_us"] = self.line_time_us
         out.update(self.extra)
@@ -144,12 +149,14 @@ class Calibration:
         """A calibration from the file's object, every key checked against `SCHEMA` (`CalibrationError` if not)."""
         validate(data, source)
         homography, clock, line = (data.get(k) for k in ("homography_event_to_rs", "clock", "line_time_us"))
+        scale, offset = (None, None) if clock is None else (float(clock["scale"]), float(clock["offset_us"]))
+        clock_extra = {k: v for k, v in (clock or {}).items() if k not in ("scale", "offset_us")}
         return cls(rs_size=tuple(int(v) for v in data["rs_size"]), event_size=tuple(int(v) for v in data["event_size"]),
                    homography_event_to_rs=None if homography is None else np.array(homography, np.float64),
-                   clock_scale=None if clock is None else float(clock["scale"]),
-                   clock_offset_us=None if clock is None else float(clock["offset_us"]),
+                   clock_scale=scale, clock_offset_us=offset,
                    line_time_us=None if line is None else float(line),
-                   extra={k: v for k, v in data.items() if k not in _ATTRIBUTE_KEYS})
+                   extra={k: v for k, v in data.items() if k not in _ATTRIBUTE_KEYS},
+                   clock_extra=((scale, offset), clock_extra) if clock_extra else None)
 
 
 # --- the file's schema --------------------------------------------------------------------------------------------

@@ -13,8 +13,8 @@ scored: photographs the training split never uses, with the fitted sensor noise 
 4-20x its background rates (noisy), targets at the first, middle and last row's time. Every set
 also gets a per-subset table (`subset_table`): global / object / mixed motion and, where the
 targets are rows, first / middle / last row, with the RS input and Eq. 4 beside the model. The same two
-photograph sets are also made at the public benchmarks' motion (`bench-clean`, `bench-noisy`: skews of 3 to
-45 px, exposures 0 to 2 ms, RS input near 20 dB; issue 28).
+photograph sets are also made at the public benchmarks' motion (`bench-clean`, `bench-noisy`: skews of 4 to
+45 px, objects crossing a still view among the scenes, exposures 0 to 2 ms; issue 28).
 """
 
 from __future__ import annotations

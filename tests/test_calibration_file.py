@@ -175,6 +175,17 @@ def test_saved_files_load_unchanged(valid, tmp_path):
     assert again.to_dict() == first.to_dict() and again.extra == {**EXTRAS}
 
 
+def test_clock_details_of_another_tool_survive_a_save_but_not_a_new_fit(valid, tmp_path):
+    """Keys beside scale and offset_us in "clock" are kept while that clock is kept; a new fit drops them."""
+    import dataclasses
+
+    details = {"drift_ppm": 12.5, "method": "their-sync", "pairs": [1, 2]}
+    read = Calibration.from_dict(json.loads(_with(clock=details)(valid)), "theirs")
+    assert json.loads(save(read, tmp_path / "kept.json").read_text())["clock"] == {**valid["clock"], **details}
+    refit = dataclasses.replace(read, clock_offset_us=read.clock_offset_us + 3.0)
+    assert set(json.loads(save(refit, tmp_path / "refit.json").read_text())["clock"]) == {"scale", "offset_us"}
+
+
 def test_optional_parts_may_be_absent_or_null(valid, tmp_path):
     parts = ("homography_event_to_rs", "clock", "line_time_us", *EXTRAS)
     bare = load(_write(tmp_path / "bare.json", json.dumps({k: v for k, v in valid.items() if k not in parts})))
