@@ -37,16 +37,28 @@ DEVICE_COMMAND = ("python3 -m pip install -q --no-index --no-deps --no-compile -
 
 
 def pinned() -> list[str]:
-    """`CARRIED` at the versions this venv has (what the tests here ran with)."""
+    """`CARRIED` at the versions this venv has (what the tests here ran with).
+
+    Raises:
+        metadata.PackageNotFoundError: one of them is not installed here.
+    """
     return [f"{name}=={metadata.version(name)}" for name in CARRIED]
 
 
 def download(folder: Path) -> None:
+    """The pinned wheels into `folder`; SystemExit with one line where pip cannot get them."""
+    try:
+        wanted = pinned()
+    except metadata.PackageNotFoundError as error:
+        sys.exit(f"gpu_carry: {error} is not installed in this venv (make test creates it)")
     folder.mkdir(parents=True, exist_ok=True)
     platforms = [arg for p in PLATFORMS for arg in ("--platform", p)]
-    subprocess.run([sys.executable, "-m", "pip", "download", "-q", "--no-deps", "--only-binary=:all:",
-                    "--python-version", "3.12", "--implementation", "cp", *platforms, "-d", str(folder), *pinned()],
-                   check=True)
+    done = subprocess.run([sys.executable, "-m", "pip", "download", "-q", "--no-deps", "--only-binary=:all:",
+                           "--python-version", "3.12", "--implementation", "cp", *platforms, "-d", str(folder),
+                           *wanted], capture_output=True, text=True)
+    if done.returncode:
+        last = (done.stderr.strip().splitlines() or ["no message"])[-1]
+        sys.exit(f"gpu_carry: pip could not download the wheels into {folder}: {last}")
 
 
 def main() -> None:

@@ -33,6 +33,7 @@ def test_training_path_imports_nothing_the_gpu_image_lacks_beyond_the_carried_wh
     assert "--budget" in done.stdout
 
 
-def test_carried_wheels_are_pinned_to_this_venv():
-    assert [p.split("==")[0] for p in pinned()] == list(CARRIED)
-    assert all(p.split("==")[1] for p in pinned())
+def test_carried_wheels_are_distributions_installed_here():
+    """Each name is a real distribution of this venv (a misspelt one raises), pinned at its version here."""
+    versions = dict(p.split("==") for p in pinned())
+    assert list(versions) == list(CARRIED)

@@ -155,7 +155,7 @@ def _checked(table: str, name: str, value, cls):
     return value
 
 
-def frame_start_s(rs, k: np.ndarray | int) -> np.ndarray:
+def frame_start_s(rs: RSCameraConfig, k: np.ndarray | int) -> np.ndarray:
     """True time (s) when frame k of a simulated RS camera with config `rs` starts exposing its first row."""
     return _FIRST_FRAME_S + np.asarray(k, np.float64) * rs.frame_period_ns * 1e-9
 

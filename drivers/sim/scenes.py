@@ -46,13 +46,12 @@ def _disc_sprite(texture: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarr
     return np.ascontiguousarray(cv2.GaussianBlur(tex, *blur)), cv2.GaussianBlur(alpha, *blur)
 
 
-def _box_sprite(tex: np.ndarray, alpha: np.ndarray, aspect: float) -> tuple[np.ndarray, np.ndarray]:
-    """A disc sprite's texture in a rectangle of the disc's height and `aspect` times its width (anti-aliased)."""
-    d = alpha.shape[0]
+def _box_alpha(d: int, aspect: float) -> np.ndarray:
+    """An anti-aliased rectangle alpha in a d x d disc sprite square: its height, `aspect` times its width."""
     half_w, half_h = min(d / 2 - 3, (d / 2 - 3) * aspect), min(d / 2 - 3, (d / 2 - 3) / aspect)
     yy, xx = np.mgrid[:d, :d] - (d - 1) / 2
     box = np.clip(np.minimum(half_w - np.abs(xx), half_h - np.abs(yy)) + 0.5, 0, 1).astype(np.float32)
-    return tex, cv2.GaussianBlur(box, (0, 0), _OPTICAL_BLUR_SIGMA)
+    return cv2.GaussianBlur(box, (0, 0), _OPTICAL_BLUR_SIGMA)
 
 
 @dataclass(frozen=True)
@@ -179,7 +178,7 @@ def _crossing(r: _Request) -> Built:
         tex, alpha = _disc_sprite(r.sprite_texture(k), radius)
         if r.rng.random() < 0.5:  # a box as often as a disc: straight edges and corners occlude too
             aspect = float(r.rng.uniform(0.6, 1.4))
-            tex, alpha = _box_sprite(tex, alpha, aspect)
+            alpha = _box_alpha(alpha.shape[0], aspect)
         at = (r.rng.uniform(0.25, 0.75) * w, r.rng.uniform(0.3, 0.7) * h)
         heading = r.rng.uniform(0, 2 * np.pi)
         speed = r.speed * float(r.rng.uniform(1.0, 1.5))
@@ -233,8 +232,7 @@ def _calibration(r: _Request) -> Built:
 
 # The catalogue (see the table above): a new scene is one builder and one line here.
 _BUILDERS = {"pan": _pan, "translate": _translate, "objects": _objects, "crossing": _crossing, "blade": _blade,
-             "city": _city,
-             "static": _static, "charuco": _charuco, "led": _led, "calibration": _calibration}
+             "city": _city, "static": _static, "charuco": _charuco, "led": _led, "calibration": _calibration}
 SCENES = tuple(_BUILDERS)
 MONITOR_SCENES = ("charuco", "calibration")  # the scenes whose board is on a monitor (`monitor_scan_s`)
 
