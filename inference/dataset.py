@@ -34,6 +34,7 @@ from drivers.events import EVENT_DTYPE
 from drivers.interface import decode_packets
 from drivers.sim import ClockModel, EventCameraConfig, RSCameraConfig, SceneConfig, SimConfig, SimRig, SyncConfig
 from drivers.sim.rig import frame_start_s
+from drivers.sim.scenes import OBJECT_SCENES
 from drivers.sim.textures import TEXTURES
 from inference.errors import DataError
 from inference.photos import photo_split
@@ -147,7 +148,8 @@ def benchmark_config(seed: int, *, textures: tuple[str, ...], noisy: bool | None
     model meets displacements in pixels whatever the frame size (40 px at 640x360 is 40 px here too). The
     exposure is near zero for a third of the rigs (sharp rows, rsgen's default) and up to 2 ms otherwise.
     The scene is drawn from `BENCHMARK_SCENES` (a still camera with objects crossing it, `crossing`, among
-    them). `noisy` None: the noisy sensor for a third of the seeds, drawn from the seed.
+    them); their objects are cut from another photograph of the split. `noisy` None: the noisy sensor for a
+    third of the seeds, drawn from the seed.
     """
     rng = np.random.default_rng([seed, 28])  # its own stream: photo_config's draws stay what they were
     if noisy is None:
@@ -164,6 +166,10 @@ def benchmark_config(seed: int, *, textures: tuple[str, ...], noisy: bool | None
     # would otherwise have left the view by then (frame 2 is 35 to 70 ms in; 200 px at 6000 px/s).
     meet_s = float(frame_start_s(rs, SAMPLE_FRAME)) + (readout_s + exposure_ns / 1e9) * float(rng.uniform(0.2, 0.8))
     scene = dataclasses.replace(base.scene, name=name, speed=skew / readout_s, meet_s=meet_s)
+    others = [t for t in textures if t != scene.texture]
+    if name in OBJECT_SCENES and others:  # objects cut from another photograph of the split, as rsgen's are
+        pick = np.random.default_rng([seed, 29]).integers(len(others))  # own stream: the draws above stay
+        scene = dataclasses.replace(scene, sprite_texture=others[pick])
     return dataclasses.replace(base, scene=scene, rs=rs)
 
 

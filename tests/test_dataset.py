@@ -120,3 +120,18 @@ def test_benchmark_objects_meet_inside_the_sample_frame():
         end = start + ((rs.height - 1) * rs.line_time_ns + rs.exposure_ns) / 1e9
         assert start < config.scene.meet_s < end
     assert names == set(BENCHMARK_SCENES)
+
+
+def test_benchmark_objects_come_from_another_photograph_of_the_split():
+    """Objects of the benchmark scenes are cut from a texture of the same split, never the background's own."""
+    from inference.dataset import benchmark_config
+
+    seen = 0
+    for seed in range(40):
+        scene = benchmark_config(seed, textures=TRAIN_TEXTURES, noisy=None).scene
+        if scene.name in ("objects", "crossing"):
+            seen += 1
+            assert scene.sprite_texture in TRAIN_TEXTURES and scene.sprite_texture != scene.texture
+        else:
+            assert scene.sprite_texture == ""
+    assert seen >= 10

@@ -276,3 +276,26 @@ def test_fast_objects_are_in_view_at_their_meeting_time(name):
     if name == "crossing":  # a still camera: without the meeting time nothing at all moves by then
         late = make_scene(name, (160, 96), seed=3, speed=speed)
         assert float(np.abs(late.render(meet) - late.render(meet + 0.002)).max()) == 0
+
+
+@pytest.mark.parametrize("name", ["objects", "crossing"])
+def test_objects_are_cut_from_the_sprite_texture(name):
+    """`sprite_texture` changes the objects alone: the background and the objects' shapes and paths stay."""
+    own = make_scene(name, (160, 96), seed=3, texture="dead_leaves")
+    other = make_scene(name, (160, 96), seed=3, texture="dead_leaves", sprite_texture="checker")
+    np.testing.assert_array_equal(own.layers[0].texture, other.layers[0].texture)
+    for a, b in zip(own.layers[1:], other.layers[1:], strict=True):
+        np.testing.assert_array_equal(a.alpha, b.alpha)
+        np.testing.assert_array_equal(a.motion.matrices(np.array([0.01])), b.motion.matrices(np.array([0.01])))
+        assert float(np.abs(a.texture - b.texture).mean()) > 0.05
+    assert other.params["sprite_texture"] == "checker" and "sprite_texture" not in own.params
+
+
+def test_sprite_texture_is_checked():
+    """An unknown sprite texture, or one for a scene without objects, is refused with its name."""
+    with pytest.raises(ValueError, match="no-such"):
+        make_scene("objects", (64, 48), sprite_texture="no-such")
+    with pytest.raises(ValueError, match="no-such"):
+        SceneConfig(name="objects", sprite_texture="no-such")
+    with pytest.raises(ValueError, match="moving objects"):
+        SceneConfig(name="pan", sprite_texture="checker")

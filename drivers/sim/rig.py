@@ -50,15 +50,23 @@ class SceneConfig:
     # When the moving objects (objects, crossing) are at their drawn places, in s. 0 puts them there at the
     # session's start; a training sample of a late frame sets its frame's time, or fast objects have left the view.
     meet_s: float = 0.0
+    # The texture the moving objects (objects, crossing) are cut from; "" cuts them from the background's own.
+    # Another photograph gives them edges and colours the background does not have, as real objects do.
+    sprite_texture: str = ""
 
     def __post_init__(self) -> None:
-        from drivers.sim.scenes import MONITOR_SCENES, SCENES
+        from drivers.sim.scenes import MONITOR_SCENES, OBJECT_SCENES, SCENES
         from drivers.sim.textures import TEXTURES, is_texture
 
         if self.name not in SCENES:
             raise ValueError(f"unknown scene {self.name!r}; known: {', '.join(SCENES)}")
         if not is_texture(self.texture):
             raise ValueError(f"unknown texture {self.texture!r}; known: {', '.join(TEXTURES)}")
+        if self.sprite_texture and not is_texture(self.sprite_texture):
+            raise ValueError(f"unknown sprite_texture {self.sprite_texture!r}; known: {', '.join(TEXTURES)}")
+        if self.sprite_texture and self.name not in OBJECT_SCENES:
+            raise ValueError(f"sprite_texture is for the scenes with moving objects ({', '.join(OBJECT_SCENES)}), "
+                             f"not {self.name!r}")
         from drivers.sim.scenes import QUARTERS
 
         if self.board_avoids and (self.name != "calibration" or self.board_avoids not in QUARTERS):
@@ -170,7 +178,8 @@ class SimRig:
         self.scene = scene or make_scene(sc.name, (rs.width, rs.height), seed=self.config.seed, speed=sc.speed,
                                          texture=sc.texture, color=sc.color, blink_hz=sc.blink_hz, led_hz=sc.led_hz,
                                          monitor_scan_s=sc.monitor_scan_s, board_avoids=sc.board_avoids,
-                                         pose_s=sc.pose_s, meet_s=sc.meet_s)
+                                         pose_s=sc.pose_s, meet_s=sc.meet_s,
+                                         sprite_texture=sc.sprite_texture)
         self.event_from_rs = beam_splitter_homography(self.config.events, (rs.width, rs.height))
         self.rs_from_event = np.linalg.inv(self.event_from_rs)
 

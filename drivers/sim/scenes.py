@@ -25,7 +25,7 @@ from drivers.sim.motion import Blink, Gate, IrregularBlink, PoseSequence, Scanne
 from drivers.sim.scene import BladeLayer, Scene, TextureLayer
 from drivers.sim.textures import FILE_TEXTURE, TEXTURES, charuco_board_image, is_texture, load_texture
 
-__all__ = ["MONITOR_SCENES", "SCENES", "make_scene"]
+__all__ = ["MONITOR_SCENES", "OBJECT_SCENES", "SCENES", "make_scene"]
 
 _OPTICAL_BLUR_SIGMA = 0.8  # px: real lenses never deliver texel-sharp edges
 
@@ -70,6 +70,7 @@ class _Request:
     board_avoids: str
     pose_s: float
     meet_s: float
+    sprite_source: str
     rng: np.random.Generator  # one stream per scene, drawn from in the builder's order
 
     @property
@@ -90,11 +91,12 @@ class _Request:
         return TextureLayer(tex, motion, alpha=alpha)
 
     def sprite_texture(self, k: int) -> np.ndarray:
-        """Object k's texture: a crop of the background's own texture, so a scene never shows a texture
-        outside its split (training scenes would otherwise show the held-out ones)."""
-        if self.texture.startswith(FILE_TEXTURE):
-            return load_texture(self.texture, size=(256, 256), color=self.color, seed=self.seed * 3 + k + 1)
-        source = load_texture(self.texture, size=(512, 512), color=self.color, seed=self.seed * 3 + k + 1)
+        """Object k's texture: a crop of `sprite_source`, or of the background's own texture, so a scene
+        never shows a texture outside its split (training scenes would otherwise show the held-out ones)."""
+        name = self.sprite_source or self.texture
+        if name.startswith(FILE_TEXTURE):
+            return load_texture(name, size=(256, 256), color=self.color, seed=self.seed * 3 + k + 1)
+        source = load_texture(name, size=(512, 512), color=self.color, seed=self.seed * 3 + k + 1)
         y, x = np.random.default_rng([self.seed, k]).integers(0, 257, size=2)
         return source[y:y + 256, x:x + 256]
 
@@ -106,7 +108,7 @@ Built = tuple[tuple, dict]
 def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float = 600.0, texture: str = "dead_leaves",
                color: bool = False, blink_hz: float = 4.0, led_hz: float = 200.0,
                board: dict | None = None, monitor_scan_s: float = 0.0, board_avoids: str = "",
-               pose_s: float = 1.0, meet_s: float = 0.0) -> Scene:
+               pose_s: float = 1.0, meet_s: float = 0.0, sprite_texture: str = "") -> Scene:
     """Build a named scene for an RS image of `size` = (width, height).
 
     Args:
@@ -118,16 +120,18 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
         board_avoids: calibration only: every board pose stays out of this quarter of the field (`QUARTERS`).
         pose_s: charuco, calibration: seconds the board is held in each of its six poses.
         meet_s: objects, crossing: the time (s) at which the moving objects are at their drawn places.
+        sprite_texture: objects, crossing: the texture the objects are cut from ("": the background's).
 
     Raises:
         ValueError: unknown scene or texture.
     """
     if name not in SCENES:
         raise ValueError(f"make_scene: unknown scene {name!r}; known: {', '.join(SCENES)}")
-    if not is_texture(texture):
-        raise ValueError(f"make_scene: unknown texture {texture!r}; known: {', '.join(TEXTURES)}")
+    for given in (texture, sprite_texture or texture):
+        if not is_texture(given):
+            raise ValueError(f"make_scene: unknown texture {given!r}; known: {', '.join(TEXTURES)}")
     request = _Request(size, seed, speed, texture, color, blink_hz, led_hz, board or {}, monitor_scan_s,
-                       board_avoids, pose_s, meet_s, np.random.default_rng(seed))
+                       board_avoids, pose_s, meet_s, sprite_texture, np.random.default_rng(seed))
     layers, extra = _BUILDERS[name](request)
     params = dict(seed=seed, speed=speed, texture=texture, color=color)
     params.update(extra)
@@ -135,6 +139,8 @@ def make_scene(name: str, size: tuple[int, int], *, seed: int = 0, speed: float 
         params["monitor_scan_s"] = monitor_scan_s
     if board_avoids:
         params["board_avoids"] = board_avoids
+    if sprite_texture and name in OBJECT_SCENES:
+        params["sprite_texture"] = sprite_texture
     return Scene(size=size, layers=layers, name=name, params=params)
 
 
@@ -235,6 +241,7 @@ _BUILDERS = {"pan": _pan, "translate": _translate, "objects": _objects, "crossin
              "city": _city, "static": _static, "charuco": _charuco, "led": _led, "calibration": _calibration}
 SCENES = tuple(_BUILDERS)
 MONITOR_SCENES = ("charuco", "calibration")  # the scenes whose board is on a monitor (`monitor_scan_s`)
+OBJECT_SCENES = ("objects", "crossing")  # the scenes with moving objects (`meet_s`, `sprite_texture`)
 
 
 def _city_layers(size, seed, color, speed) -> tuple[TextureLayer, BladeLayer]:
