@@ -5,11 +5,13 @@
 rsgen is a second renderer written apart from the project: its own motion (the public benchmarks'
 regime: 5 to 38 px of skew at 640x360, RS input near 21 dB) and its own event model. It is a check,
 never training data, so the sets here are made only from the *evaluation* side of `inference.photos`
-(photographs no model of ours trains on). Two sets, each `--n` samples at the generator's defaults:
+(photographs no model of ours trains on). Three sets, each `--n` samples at the generator's defaults:
 
 * `clean`: rsgen's default sensor (C 0.2, spread 0.03, 0.1 Hz noise, 10 us refractory);
 * `noisy`: a worse sensor (spread 0.06, 2 Hz background, 50 us refractory), so a learned model must
-  cope with lost and spurious events that Eq. 4 integrates blindly.
+  cope with lost and spurious events that Eq. 4 integrates blindly;
+* `coarse`: another sensor model (C 0.3, spread 0.05, 0.5 Hz, 100 us refractory, as a Gen4 at a high bias):
+  fewer events per edge, each a larger step, a stand-in for the issue's undisclosed third sensor.
 
 Each model runs through rsgen's own `evaluate.py` (which calls `Unroller.correct`); the table gives
 PSNR for the RS input, Eq. 4 at the true C, and each model, over all frames, per motion type and per
@@ -30,7 +32,9 @@ sys.path.insert(0, str(ROOT))
 RSGEN = ROOT.parent / "shared" / "tools" / "rsgen"
 # name: gen.py arguments beyond the defaults, and the C the physics baseline is told.
 SETS = {"clean": ([], 0.2),
-        "noisy": (["--contrast-sigma", "0.06", "--noise-hz", "2", "--refractory-us", "50"], 0.2)}
+        "noisy": (["--contrast-sigma", "0.06", "--noise-hz", "2", "--refractory-us", "50"], 0.2),
+        "coarse": (["--contrast", "0.3", "--contrast-sigma", "0.05", "--noise-hz", "0.5", "--refractory-us", "100"],
+                   0.3)}
 ROWS = ("all", "global", "global+object", "object", "t=0.00", "t=0.50", "t=1.00")
 
 

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,7 +44,7 @@ from inference.representations import RSTiming
 
 __all__ = ["BENCHMARK_SPLITS", "HELD_OUT_TEXTURES", "MOTIONS", "PHOTO_SPLITS", "PHOTO_TARGET_ROWS", "SPLITS", "Sample",
            "benchmark_config", "crop_sample", "make_sample", "motion_of", "photo_config", "random_config",
-           "split_configs", "true_calibration"]
+           "split_configs", "split_fingerprint", "true_calibration"]
 
 HELD_OUT_TEXTURES = ("astronaut", "chelsea", "coffee", "grass")
 TRAIN_TEXTURES = tuple(t for t in TEXTURES if t not in HELD_OUT_TEXTURES)
@@ -281,6 +283,15 @@ def write_split(out: Path, split: str, samples: int, *, first: int = 0, per_shar
         np.savez_compressed(path, **arrays)
         written.append(path)
     return written
+
+
+def split_fingerprint(split: str, samples: int, *, textures: str = "builtin") -> str:
+    """A digest of the first `samples` configs of `split`: it changes when a change to the generator's draws
+    (or the installed photographs) redefines the set, so a stored copy of the old set is not scored as the new."""
+    lo, _, config_of, rows = split_configs(split, textures)
+    configs = [config_of(lo + k).to_dict() for k in range(samples)]
+    text = json.dumps({"split": split, "textures": textures, "rows": rows, "configs": configs}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _at_least(low: int):

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from skimage.metrics import structural_similarity
 
-from inference.dataset import PHOTO_TARGET_ROWS, motion_of, split_configs, write_split
+from inference.dataset import PHOTO_TARGET_ROWS, motion_of, split_configs, split_fingerprint, write_split
 from inference.errors import DataError
 from inference.physics import physics_unroll
 from inference.progress import Tracker, set_quiet
@@ -161,9 +161,25 @@ def time_per_frame(unroller: Unroller, *, size: tuple[int, int] = (640, 360), ta
 
 
 def held_out(folder: Path, split: str, *, samples: int | None = None, textures: str = "builtin") -> list:
-    """The held-out split, generated into `folder` on first use (fixed seeds: the same for everyone)."""
-    if not list(folder.glob("*.npz")):
-        write_split(folder, split, samples or HELD_OUT[split], textures=textures)
+    """The held-out split, generated into `folder` on first use (fixed seeds: the same for everyone).
+
+    `folder/definition.json` holds the set's `split_fingerprint`: a stored set that the generator no longer
+    makes (its draws changed, or too few samples) is made again, its shards replaced, instead of being scored.
+    """
+    samples = samples or HELD_OUT[split]
+    stamp = folder / "definition.json"
+    try:
+        stored = json.loads(stamp.read_text())
+        current = stored["samples"] >= samples and \
+            stored["fingerprint"] == split_fingerprint(split, stored["samples"], textures=textures)
+    except (OSError, ValueError, KeyError, TypeError):  # none yet, or an older folder without one
+        current = False
+    if not current:
+        for shard in folder.glob(f"*{split}-*.npz"):  # the shards write_split names; nothing else is removed
+            shard.unlink()
+        write_split(folder, split, samples, textures=textures)
+        stamp.write_text(json.dumps({"split": split, "textures": textures, "samples": samples,
+                                     "fingerprint": split_fingerprint(split, samples, textures=textures)}) + "\n")
     return load_samples(folder)
 
 

@@ -12,6 +12,7 @@ from inference.evaluate import (
     PHOTO_HELD_OUT,
     evaluate_sets,
     format_subset_table,
+    held_out,
     split_motions,
     subset_table,
 )
@@ -58,3 +59,34 @@ def test_photograph_sets_are_scored_per_subset(tmp_path):
         assert {"rs", "physics", "full", "gain"} <= set(table["all"])
     # Generated once from fixed seeds: a second run reads the same files.
     assert sorted(p.name for p in (tmp_path / "photos-clean").glob("*.npz")) == ["photos-test-clean-000000.npz"]
+
+
+def test_a_stored_set_the_generator_no_longer_makes_is_made_again(tmp_path, monkeypatch):
+    """A held-out folder is scored only while its definition stamp matches the generator's configs."""
+    import json
+
+    import numpy as np
+
+    from inference import evaluate
+
+    folder = tmp_path / "test-clean"
+    first = held_out(folder, "test-clean", samples=1)
+    (folder / "notes.txt").write_text("mine")
+    stamp = json.loads((folder / "definition.json").read_text())
+    assert stamp["samples"] == 1
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a current set was generated again")
+
+    monkeypatch.setattr(evaluate, "write_split", refuse)
+    np.testing.assert_array_equal(held_out(folder, "test-clean", samples=1)[0].rs, first[0].rs)
+    monkeypatch.undo()
+
+    # The generator's draws changed since the set was stored (here: a stale stamp and a stale shard).
+    shard = next(folder.glob("*.npz"))
+    np.savez_compressed(shard, **{k: np.zeros_like(v) if k.endswith("_rs") else v for k, v in np.load(shard).items()})
+    (folder / "definition.json").write_text(json.dumps({**stamp, "fingerprint": "0" * 64}))
+    again = held_out(folder, "test-clean", samples=1)
+    np.testing.assert_array_equal(again[0].rs, first[0].rs)
+    assert (folder / "notes.txt").read_text() == "mine"
+    assert json.loads((folder / "definition.json").read_text()) == stamp
