@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -128,9 +128,12 @@ def stage_loss(model: EvUnroll, stage: str, batch: tuple[torch.Tensor, ...]) -> 
     return charbonnier(image, truth) + 0.5 * gradient_loss(image, truth)
 
 
-def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=print,  # noqa: B008
+def train(data: Path | Sequence[Path], out: Path, config: TrainConfig = TrainConfig(), *, log=print,  # noqa: B008
           init: Path | None = None, progress: Callable[[int, int], None] | None = None) -> Path:
     """Run (or resume) the staged training; returns the checkpoint path.
+
+    `data`: a folder of shards, or several (their samples in the order given); a resume may be given more
+    folders than the run began with (a campaign adds data between runs).
 
     `init`: start from another run's weights (fine-tuning on new data); ignored when resuming.
     `progress(done, total)`: steps over all stages, once before the first step (a resumed run's
@@ -156,7 +159,8 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, log=pri
         except RuntimeError:  # torch lists every mismatched tensor over many lines
             raise ModelError(f"{init}: its weights are not those of a width {config.width}, depth {config.depth} "
                              "EvUnroll (give --width and --depth of the model it came from)") from None
-    samples = load_samples(data)
+    samples = [sample for folder in ([data] if isinstance(data, str | Path) else data)
+               for sample in load_samples(folder)]
     state["samples"] = len(samples)
     started = time.perf_counter() - state.get("seconds", 0.0)  # wall time accumulates across resumes
     total_steps = sum(config.steps_per_stage)
@@ -283,7 +287,8 @@ def _plot(history: list, path: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, required=True, help="folder of training .npz shards")
+    parser.add_argument("--data", type=Path, nargs="+", required=True,
+                        help="folder(s) of training .npz shards, their samples in the order given")
     parser.add_argument("--out", type=Path, required=True, help="run folder (resumed if it has a checkpoint)")
     parser.add_argument("--steps", type=int, nargs=4, help="steps for the flow, synthesis, refine, joint stages")
     parser.add_argument("--width", type=int, default=TrainConfig.width)

@@ -168,3 +168,21 @@ def test_a_fine_tune_keeps_the_earlier_runs_of_the_campaign(tmp_path):
     second = torch.load(train(data, tmp_path / "second", config, init=first, log=lambda s: None), weights_only=True)
     assert [r["to_step"] for r in second["state"]["init"]["runs"]] == [2]  # the first model's run
     assert [r["to_step"] for r in second["state"]["runs"]] == [2]  # and its own
+
+
+def test_several_data_folders_train_as_one_folder_of_their_shards(tmp_path):
+    """`--data A B` is the samples of A then B: the same run as one folder holding both folders' shards."""
+    write_split(tmp_path / "a", "train", 1)
+    write_split(tmp_path / "b", "train", 1, first=1)
+    write_split(tmp_path / "both", "train", 2, per_shard=1)
+    config = TrainConfig(steps_per_stage=(3, 0, 0, 0), batch=2, crop=32, width=4, depth=2, checkpoint_every=3)
+    apart = torch.load(train([tmp_path / "a", tmp_path / "b"], tmp_path / "run-apart", config, log=lambda s: None),
+                       weights_only=True)
+    together = torch.load(train(tmp_path / "both", tmp_path / "run-together", config, log=lambda s: None),
+                          weights_only=True)
+    assert apart["state"]["samples"] == 2
+    for name, weights in together["model"].items():
+        torch.testing.assert_close(apart["model"][name], weights, rtol=0, atol=0)
+    changed = torch.load(train([tmp_path / "b", tmp_path / "a"], tmp_path / "run-swapped", config,
+                               log=lambda s: None), weights_only=True)
+    assert any(not torch.equal(changed["model"][n], w) for n, w in together["model"].items())  # order matters
