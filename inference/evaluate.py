@@ -168,10 +168,12 @@ def held_out(folder: Path, split: str, *, samples: int | None = None, textures: 
     """
     samples = samples or HELD_OUT[split]
     stamp = folder / "definition.json"
+    wanted = split_fingerprint(split, samples, textures=textures)  # no photographs: DataError, nothing touched
     try:
         stored = json.loads(stamp.read_text())
-        current = stored["samples"] >= samples and \
-            stored["fingerprint"] == split_fingerprint(split, stored["samples"], textures=textures)
+        count = stored["samples"]
+        current = count >= samples and stored["fingerprint"] == (
+            wanted if count == samples else split_fingerprint(split, count, textures=textures))
     except (OSError, ValueError, KeyError, TypeError):  # none yet, or an older folder without one
         current = False
     if not current:
@@ -179,7 +181,7 @@ def held_out(folder: Path, split: str, *, samples: int | None = None, textures: 
             shard.unlink()
         write_split(folder, split, samples, textures=textures)
         stamp.write_text(json.dumps({"split": split, "textures": textures, "samples": samples,
-                                     "fingerprint": split_fingerprint(split, samples, textures=textures)}) + "\n")
+                                     "fingerprint": wanted}) + "\n")
     return load_samples(folder)
 
 

@@ -48,20 +48,24 @@ class TrainConfig:
     device: str = "cpu"  # "cuda" on a GPU machine; batches are built on the CPU and moved
 
 
-def load_samples(folder: Path) -> list[Sample]:
-    """Every sample in the .npz shards written by `inference.dataset`."""
+def load_samples(folders: Path | Sequence[Path]) -> list[Sample]:
+    """Every sample in the .npz shards written by `inference.dataset`: one folder's, or several folders' in the
+    order given (each folder's shards by name). A folder without shards is a FileNotFoundError naming it."""
     samples = []
-    for shard in sorted(Path(folder).glob("*.npz")):
-        data = np.load(shard)
-        keys = sorted({k.split("_", 1)[0] for k in data.files}, key=int)
-        for k in keys:
-            t = data[f"{k}_timing"]
-            samples.append(Sample(rs=data[f"{k}_rs"], events=data[f"{k}_events"],
-                                  timing=RSTiming(float(t[0]), float(t[1]), float(t[2]), int(t[3])),
-                                  targets_us=data[f"{k}_targets"], truth=data[f"{k}_truth"],
-                                  **({"contrast": float(data[f"{k}_contrast"])} if f"{k}_contrast" in data else {})))
-    if not samples:
-        raise FileNotFoundError(f"{folder}: no .npz samples (write them with python -m inference.dataset)")
+    for folder in [folders] if isinstance(folders, str | Path) else folders:
+        shards = sorted(Path(folder).glob("*.npz"))
+        if not shards:
+            raise FileNotFoundError(f"{folder}: no .npz samples (write them with python -m inference.dataset)")
+        for shard in shards:
+            data = np.load(shard)
+            keys = sorted({k.split("_", 1)[0] for k in data.files}, key=int)
+            for k in keys:
+                t = data[f"{k}_timing"]
+                samples.append(Sample(rs=data[f"{k}_rs"], events=data[f"{k}_events"],
+                                      timing=RSTiming(float(t[0]), float(t[1]), float(t[2]), int(t[3])),
+                                      targets_us=data[f"{k}_targets"], truth=data[f"{k}_truth"],
+                                      **({"contrast": float(data[f"{k}_contrast"])} if f"{k}_contrast" in data
+                                         else {})))
     return samples
 
 
@@ -132,9 +136,7 @@ def train(data: Path | Sequence[Path], out: Path, config: TrainConfig = TrainCon
           init: Path | None = None, progress: Callable[[int, int], None] | None = None) -> Path:
     """Run (or resume) the staged training; returns the checkpoint path.
 
-    `data`: a folder of shards, or several (their samples in the order given); a resume may be given more
-    folders than the run began with (a campaign adds data between runs).
-
+    `data`: one folder of shards or several (`load_samples`); a resume may name more than the run began with.
     `init`: start from another run's weights (fine-tuning on new data); ignored when resuming.
     `progress(done, total)`: steps over all stages, once before the first step (a resumed run's
     done so far) and after every step.
@@ -159,8 +161,7 @@ def train(data: Path | Sequence[Path], out: Path, config: TrainConfig = TrainCon
         except RuntimeError:  # torch lists every mismatched tensor over many lines
             raise ModelError(f"{init}: its weights are not those of a width {config.width}, depth {config.depth} "
                              "EvUnroll (give --width and --depth of the model it came from)") from None
-    samples = [sample for folder in ([data] if isinstance(data, str | Path) else data)
-               for sample in load_samples(folder)]
+    samples = load_samples(data)
     state["samples"] = len(samples)
     started = time.perf_counter() - state.get("seconds", 0.0)  # wall time accumulates across resumes
     total_steps = sum(config.steps_per_stage)

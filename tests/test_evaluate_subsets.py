@@ -90,3 +90,14 @@ def test_a_stored_set_the_generator_no_longer_makes_is_made_again(tmp_path, monk
     np.testing.assert_array_equal(again[0].rs, first[0].rs)
     assert (folder / "notes.txt").read_text() == "mine"
     assert json.loads((folder / "definition.json").read_text()) == stamp
+
+    # A set that cannot be made here now (its photographs gone, say) keeps its stored shards.
+    (folder / "definition.json").unlink()
+
+    def no_photographs(*args, **kwargs):
+        raise DataError("no photographs installed")
+
+    monkeypatch.setattr(evaluate, "split_fingerprint", no_photographs)
+    with pytest.raises(DataError):
+        held_out(folder, "test-clean", samples=1)
+    assert [p.name for p in folder.glob("*.npz")] == [shard.name]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from inference.dataset import write_split
@@ -70,7 +71,6 @@ def test_export_then_unroller_on_any_size(tmp_path):
 
 
 def test_unroller_refuses_bad_model_files(tmp_path):
-    import pytest
 
     from inference.errors import ModelError
     from inference.unroller import Unroller
@@ -85,8 +85,6 @@ def test_unroller_refuses_bad_model_files(tmp_path):
 
 def test_a_bad_init_file_is_one_line(tmp_path, monkeypatch):
     import sys
-
-    import pytest
 
     from inference import train as train_module
 
@@ -114,7 +112,6 @@ def test_fine_tuning_starts_from_a_checkpoint_or_an_export_and_counts_what_they_
                            weights_only=True)
         assert again["state"]["init"]["steps"] == 3 and again["state"]["init"]["from"] == str(init)
         assert set(again["model"]) == set(weights)  # the same network, trained on
-    import pytest
 
     from inference.errors import ModelError
 
@@ -125,7 +122,6 @@ def test_fine_tuning_starts_from_a_checkpoint_or_an_export_and_counts_what_they_
 
 def test_a_stopped_campaign_logs_each_run_and_counts_every_step(tmp_path):
     """Stop mid-stage (as a killed process would), resume: two runs, whose steps add up to the whole."""
-    import pytest
 
     data, run = tmp_path / "data", tmp_path / "run"
     write_split(data, "train", 1)
@@ -186,3 +182,6 @@ def test_several_data_folders_train_as_one_folder_of_their_shards(tmp_path):
     changed = torch.load(train([tmp_path / "b", tmp_path / "a"], tmp_path / "run-swapped", config,
                                log=lambda s: None), weights_only=True)
     assert any(not torch.equal(changed["model"][n], w) for n, w in together["model"].items())  # order matters
+    (tmp_path / "typo").mkdir()
+    with pytest.raises(FileNotFoundError, match="typo: no .npz samples"):  # never a silently smaller run
+        train([tmp_path / "a", tmp_path / "typo"], tmp_path / "run-typo", config, log=lambda s: None)
